@@ -1,6 +1,7 @@
 //! Filter-side cost of one surrogate step at hidden size 64 (the ArmPi: 7 states, 4 commands):
 //! plain-Rust step + exact Jacobian in f32 and f64, the FD Jacobian, and burn's own batch-1
-//! single step measured in the same run. Ends with the ratio burn / plain.
+//! single step measured in the same run, and four steps (a bank's observers at one time step)
+//! one by one against one batched call. Ends with the ratio burn / plain.
 //!
 //! `cargo bench -p twinfault-learn --bench step`
 
@@ -12,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use criterion::Criterion;
 use twinfault_learn::surrogate::data::Normalization;
-use twinfault_learn::{Precision, Surrogate, SurrogateConfig};
+use twinfault_learn::{Precision, StepRequest, Surrogate, SurrogateConfig};
 
 fn surrogate() -> Surrogate {
     let data = synthetic::dataset(&[0], 4, 300, 5);
@@ -62,6 +63,48 @@ fn main() {
                 );
             })
         });
+        // A bank's observers at one time step: four steps + Jacobians one by one, then batched.
+        let mut mems = vec![step.initial_memory(); 4];
+        let mut outs = vec![(vec![0.0; n], vec![0.0; n * n]); 4];
+        c.bench_function(
+            &format!("4 x step+jacobian one by one {precision:?} h64"),
+            |b| {
+                b.iter(|| {
+                    for (mem, (next, dx)) in mems.iter_mut().zip(&mut outs) {
+                        step.step_into(
+                            mem,
+                            &mut scratch,
+                            black_box(&x),
+                            black_box(&u),
+                            next,
+                            Some(dx),
+                            None,
+                        );
+                    }
+                })
+            },
+        );
+        let mut batch = step.batch_scratch();
+        c.bench_function(
+            &format!("4 x step+jacobian batched {precision:?} h64"),
+            |b| {
+                b.iter(|| {
+                    let mut requests: Vec<StepRequest<'_>> = mems
+                        .iter_mut()
+                        .zip(&mut outs)
+                        .map(|(memory, (next, dx))| StepRequest {
+                            memory,
+                            x: black_box(&x),
+                            u: black_box(&u),
+                            x_next: next,
+                            dx: Some(dx),
+                            du: None,
+                        })
+                        .collect();
+                    step.step_batch(&mut requests, &mut batch);
+                })
+            },
+        );
         let mem0 = step.initial_memory();
         c.bench_function(&format!("step+fd jacobian {precision:?} h64"), |b| {
             b.iter(|| {

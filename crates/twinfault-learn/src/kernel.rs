@@ -33,8 +33,16 @@ pub trait Real:
     /// `e^x` for `x` in about `[-80, 80]`, relative error near the type's epsilon, branch-free.
     fn exp(self) -> Self;
     /// Columns accumulated together in the forward product: eight 128-bit registers' worth, so
-    /// eight independent add chains hide the adds' latency.
+    /// eight independent add chains hide the adds' latency. Four [`Real::Vector`]s.
     const BLOCK: usize;
+    /// The explicit SIMD vector of a quarter block, for [`CellWeights::preactivations_batch`].
+    type Vector: Copy + Add<Output = Self::Vector> + Mul<Output = Self::Vector>;
+    /// A vector from the first `BLOCK / 4` values of `s`.
+    fn load(s: &[Self]) -> Self::Vector;
+    /// A vector with every lane `self`.
+    fn splat(self) -> Self::Vector;
+    /// Writes `v` into the first `BLOCK / 4` values of `out`.
+    fn store(v: Self::Vector, out: &mut [Self]);
 }
 
 const LN2_HI: f64 = 0.693_147_180_369_123_8;
@@ -42,6 +50,19 @@ const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
 
 impl Real for f64 {
     const BLOCK: usize = 16;
+    type Vector = wide::f64x4;
+    #[inline(always)]
+    fn load(s: &[Self]) -> Self::Vector {
+        wide::f64x4::new(s[..4].try_into().expect("4 lanes"))
+    }
+    #[inline(always)]
+    fn splat(self) -> Self::Vector {
+        wide::f64x4::splat(self)
+    }
+    #[inline(always)]
+    fn store(v: Self::Vector, out: &mut [Self]) {
+        out[..4].copy_from_slice(&v.to_array());
+    }
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
     #[inline(always)]
@@ -84,6 +105,19 @@ impl Real for f64 {
 
 impl Real for f32 {
     const BLOCK: usize = 32;
+    type Vector = wide::f32x8;
+    #[inline(always)]
+    fn load(s: &[Self]) -> Self::Vector {
+        wide::f32x8::new(s[..8].try_into().expect("8 lanes"))
+    }
+    #[inline(always)]
+    fn splat(self) -> Self::Vector {
+        wide::f32x8::splat(self)
+    }
+    #[inline(always)]
+    fn store(v: Self::Vector, out: &mut [Self]) {
+        out[..8].copy_from_slice(&v.to_array());
+    }
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
     #[inline(always)]
@@ -145,60 +179,63 @@ pub(crate) fn axpy<T: Real>(y: &mut [T], a: T, x: &[T]) {
 /// `x . y` with eight independent partial sums (vectorizes without reassociating a single sum).
 #[inline(always)]
 pub(crate) fn dot<T: Real>(x: &[T], y: &[T]) -> T {
-    let mut acc = [T::ZERO; 8];
-    let xc = x.chunks_exact(8);
-    let yc = y.chunks_exact(8);
-    let (xr, yr) = (xc.remainder(), yc.remainder());
-    for (a, b) in xc.zip(yc) {
-        for l in 0..8 {
-            acc[l] = acc[l] + a[l] * b[l];
-        }
-    }
-    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    for (&a, &b) in xr.iter().zip(yr) {
-        s = s + a * b;
-    }
-    s
+    let mut out = [T::ZERO];
+    dots_group::<T, 1>(x, [y], &mut out);
+    out[0]
 }
 
 /// `out[d] = w . rows[d]` for every `H`-long row of `rows`, four rows at a time so the
-/// accumulators form 8 independent chains (one dot product at a time is add-latency bound).
+/// accumulators form independent chains (one dot product at a time is add-latency bound).
 #[inline]
 pub(crate) fn dots<T: Real>(w: &[T], rows: &[T], out: &mut [T]) {
     let h = w.len();
-    let dirs = out.len();
+    let row = |d: usize| &rows[d * h..(d + 1) * h];
     let mut d = 0;
-    while d + 4 <= dirs {
-        let (r0, rest) = rows[d * h..(d + 4) * h].split_at(h);
-        let (r1, rest) = rest.split_at(h);
-        let (r2, r3) = rest.split_at(h);
-        let mut acc = [[T::ZERO; 8]; 4];
-        let chunks = w
-            .chunks_exact(8)
-            .zip(r0.chunks_exact(8))
-            .zip(r1.chunks_exact(8))
-            .zip(r2.chunks_exact(8))
-            .zip(r3.chunks_exact(8));
-        for ((((wc, c0), c1), c2), c3) in chunks {
-            for l in 0..8 {
-                acc[0][l] = acc[0][l] + wc[l] * c0[l];
-                acc[1][l] = acc[1][l] + wc[l] * c1[l];
-                acc[2][l] = acc[2][l] + wc[l] * c2[l];
-                acc[3][l] = acc[3][l] + wc[l] * c3[l];
-            }
-        }
-        let tail = h - h % 8;
-        for (q, (a, r)) in acc.iter().zip([r0, r1, r2, r3]).enumerate() {
-            let mut s = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
-            for k in tail..h {
-                s = s + w[k] * r[k];
-            }
-            out[d + q] = s;
-        }
+    while d + 4 <= out.len() {
+        dots_group::<T, 4>(w, std::array::from_fn(|q| row(d + q)), &mut out[d..d + 4]);
         d += 4;
     }
-    for (dd, o) in out.iter_mut().enumerate().skip(d) {
-        *o = dot(w, &rows[dd * h..(dd + 1) * h]);
+    match out.len() - d {
+        0 => {}
+        1 => dots_group::<T, 1>(w, [row(d)], &mut out[d..]),
+        2 => dots_group::<T, 2>(w, [row(d), row(d + 1)], &mut out[d..]),
+        _ => dots_group::<T, 3>(w, [row(d), row(d + 1), row(d + 2)], &mut out[d..]),
+    }
+}
+
+/// `out[q] = w . rows[q]` for `K` rows, in explicit SIMD registers. Each dot product is formed
+/// in eight lanes (lane `l` sums the products of the indices `≡ l mod 8`, in order), the lanes
+/// are added as `((l0 + l4) + (l1 + l5)) + ((l2 + l6) + (l3 + l7))`, then the tail beyond the
+/// last multiple of 8 is added one product at a time: the same sums whatever `K` and the
+/// vector width.
+#[inline(always)]
+fn dots_group<T: Real, const K: usize>(w: &[T], rows: [&[T]; K], out: &mut [T]) {
+    let lanes = T::BLOCK / 4;
+    const { assert!(T::BLOCK / 4 == 8 || T::BLOCK / 4 == 4) };
+    let per = 8 / lanes;
+    let h = w.len();
+    let zero = T::ZERO.splat();
+    let mut acc = [[zero; 2]; K];
+    for c in 0..h / 8 {
+        for j in 0..per {
+            let at = 8 * c + j * lanes;
+            let wv = T::load(&w[at..]);
+            for (acc, r) in acc.iter_mut().zip(&rows) {
+                acc[j] = acc[j] + wv * T::load(&r[at..]);
+            }
+        }
+    }
+    let tail = h - h % 8;
+    for ((acc, r), o) in acc.iter().zip(&rows).zip(out.iter_mut()) {
+        let mut a = [T::ZERO; 8];
+        for j in 0..per {
+            T::store(acc[j], &mut a[j * lanes..]);
+        }
+        let mut s = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
+        for k in tail..h {
+            s = s + w[k] * r[k];
+        }
+        *o = s;
     }
 }
 
@@ -280,7 +317,64 @@ impl<T: Real> CellWeights<T> {
             zb.copy_from_slice(&acc);
         }
     }
+
+    /// [`preactivations`](Self::preactivations) of several steps at once: `acts[o]` is `[h; x]`
+    /// of step `o` (`H + d_in`), `outs[o]` receives its `z` (padded). At hidden size 64 the
+    /// weights (77 KB in `f32`) do not fit the L1 cache and a single step waits for them to
+    /// stream in; here every weight vector loaded serves up to [`BATCH`] steps, whose sums are
+    /// held in SIMD registers. Each lane's sum is formed exactly as in `preactivations` (bias,
+    /// then `+ a·w` row by row, unfused), so every `z` is bit-for-bit the same.
+    pub(crate) fn preactivations_batch(&self, acts: &[&[T]], outs: &mut [&mut [T]]) {
+        assert_eq!(acts.len(), outs.len(), "one output per step");
+        for (a, z) in acts.chunks(BATCH).zip(outs.chunks_mut(BATCH)) {
+            match a.len() {
+                1 => self.preactivations_group::<1>(a, z),
+                2 => self.preactivations_group::<2>(a, z),
+                3 => self.preactivations_group::<3>(a, z),
+                _ => self.preactivations_group::<4>(a, z),
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn preactivations_group<const K: usize>(&self, acts: &[&[T]], outs: &mut [&mut [T]]) {
+        let b = T::BLOCK;
+        let w = b / 4;
+        let rows = 1 + self.hidden + self.d_in;
+        let acts: [&[T]; K] = std::array::from_fn(|o| &acts[o][..rows - 1]);
+        let quarter = |s: &[T]| {
+            [
+                T::load(s),
+                T::load(&s[w..]),
+                T::load(&s[2 * w..]),
+                T::load(&s[3 * w..]),
+            ]
+        };
+        for (bi, block) in self.blocked.chunks_exact(rows * b).enumerate() {
+            let (bias, weights) = block.split_at(b);
+            let mut acc = [quarter(bias); K];
+            for (r, row) in weights.chunks_exact(b).enumerate() {
+                let wv = quarter(row);
+                for (acc, a) in acc.iter_mut().zip(&acts) {
+                    let x = a[r].splat();
+                    for (s, &wq) in acc.iter_mut().zip(&wv) {
+                        *s = *s + x * wq;
+                    }
+                }
+            }
+            for (z, acc) in outs.iter_mut().zip(&acc) {
+                let zb = &mut z[bi * b..(bi + 1) * b];
+                for (q, &v) in acc.iter().enumerate() {
+                    T::store(v, &mut zb[q * w..]);
+                }
+            }
+        }
+    }
 }
+
+/// Steps whose pre-activations [`CellWeights::preactivations_batch`] forms per pass over the
+/// weights: four steps of four vectors each are 16 accumulator registers.
+pub(crate) const BATCH: usize = 4;
 
 /// Per-layer intermediate values kept for the Jacobian.
 #[derive(Debug, Clone, Default)]
@@ -312,8 +406,14 @@ impl<T: Real> CellWeights<T> {
     /// product, in one pass over the weights.
     #[inline]
     pub(crate) fn step(&self, input: &[T], h: &mut [T], c: &mut [T], trace: &mut CellTrace<T>) {
-        let hs = self.hidden;
         self.preactivations(input, h, &mut trace.padded);
+        self.activate(h, c, trace);
+    }
+
+    /// The rest of [`step`](Self::step) once `trace.padded` holds the pre-activations.
+    #[inline]
+    pub(crate) fn activate(&self, h: &mut [T], c: &mut [T], trace: &mut CellTrace<T>) {
+        let hs = self.hidden;
         trace.gates.copy_from_slice(&trace.padded[..4 * hs]);
         let z = &mut trace.gates;
         let (ifz, go) = z.split_at_mut(2 * hs);
@@ -342,7 +442,21 @@ impl<T: Real> CellWeights<T> {
         let (dzi, rest) = dz.split_at(hs);
         let (dzf, rest) = rest.split_at(hs);
         let (dzg, dzo) = rest.split_at(hs);
-        for k in 0..hs {
+        // In explicit SIMD vectors, then the remainder one unit at a time: the same expression
+        // per unit either way.
+        let w = T::BLOCK / 4;
+        let body = hs - hs % w;
+        for k in (0..body).step_by(w) {
+            let ld = T::load;
+            let dc = ld(&coef.a_i[k..]) * ld(&dzi[k..])
+                + ld(&coef.a_f[k..]) * ld(&dzf[k..])
+                + ld(&coef.a_g[k..]) * ld(&dzg[k..]);
+            T::store(
+                ld(&coef.b_o[k..]) * ld(&dzo[k..]) + ld(&coef.b_c[k..]) * dc,
+                &mut dh[k..],
+            );
+        }
+        for k in body..hs {
             let dc = coef.a_i[k] * dzi[k] + coef.a_f[k] * dzf[k] + coef.a_g[k] * dzg[k];
             dh[k] = coef.b_o[k] * dzo[k] + coef.b_c[k] * dc;
         }
@@ -408,6 +522,111 @@ mod tests {
         assert!(worst32 < 1e-6, "f32 exp relative error {worst32:e}");
         // Saturation instead of overflow for the gates' extreme pre-activations.
         assert!(Real::exp(1000.0f64).is_finite() && Real::exp(-1000.0f64) > 0.0);
+    }
+
+    // The scalar dot products the kernel had before its explicit SIMD form, kept as the
+    // reference the SIMD form must equal bit for bit (the committed results depend on them).
+    /// `x . y` with eight independent partial sums (vectorizes without reassociating a single sum).
+    #[inline(always)]
+    fn dot_reference<T: Real>(x: &[T], y: &[T]) -> T {
+        let mut acc = [T::ZERO; 8];
+        let xc = x.chunks_exact(8);
+        let yc = y.chunks_exact(8);
+        let (xr, yr) = (xc.remainder(), yc.remainder());
+        for (a, b) in xc.zip(yc) {
+            for l in 0..8 {
+                acc[l] = acc[l] + a[l] * b[l];
+            }
+        }
+        let mut s =
+            ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+        for (&a, &b) in xr.iter().zip(yr) {
+            s = s + a * b;
+        }
+        s
+    }
+
+    /// `out[d] = w . rows[d]` for every `H`-long row of `rows`, four rows at a time so the
+    /// accumulators form 8 independent chains (one dot product at a time is add-latency bound).
+    #[inline]
+    fn dots_reference<T: Real>(w: &[T], rows: &[T], out: &mut [T]) {
+        let h = w.len();
+        let dirs = out.len();
+        let mut d = 0;
+        while d + 4 <= dirs {
+            let (r0, rest) = rows[d * h..(d + 4) * h].split_at(h);
+            let (r1, rest) = rest.split_at(h);
+            let (r2, r3) = rest.split_at(h);
+            let mut acc = [[T::ZERO; 8]; 4];
+            let chunks = w
+                .chunks_exact(8)
+                .zip(r0.chunks_exact(8))
+                .zip(r1.chunks_exact(8))
+                .zip(r2.chunks_exact(8))
+                .zip(r3.chunks_exact(8));
+            for ((((wc, c0), c1), c2), c3) in chunks {
+                for l in 0..8 {
+                    acc[0][l] = acc[0][l] + wc[l] * c0[l];
+                    acc[1][l] = acc[1][l] + wc[l] * c1[l];
+                    acc[2][l] = acc[2][l] + wc[l] * c2[l];
+                    acc[3][l] = acc[3][l] + wc[l] * c3[l];
+                }
+            }
+            let tail = h - h % 8;
+            for (q, (a, r)) in acc.iter().zip([r0, r1, r2, r3]).enumerate() {
+                let mut s = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
+                for k in tail..h {
+                    s = s + w[k] * r[k];
+                }
+                out[d + q] = s;
+            }
+            d += 4;
+        }
+        for (dd, o) in out.iter_mut().enumerate().skip(d) {
+            *o = dot_reference(w, &rows[dd * h..(dd + 1) * h]);
+        }
+    }
+
+    fn bits_of_dots<T: Real>(seed: f64) -> Vec<u64> {
+        let mut v = Vec::new();
+        for h in [64, 37, 8, 5, 1] {
+            let w: Vec<T> = (0..h)
+                .map(|i| T::from_f64((i as f64 * 0.3 + seed).sin()))
+                .collect();
+            for dirs in 1..=11 {
+                let rows: Vec<T> = (0..h * dirs)
+                    .map(|i| T::from_f64((i as f64 * 0.17 - seed).cos() * 3.0))
+                    .collect();
+                let mut a = vec![T::ZERO; dirs];
+                let mut b = vec![T::ZERO; dirs];
+                dots(&w, &rows, &mut a);
+                dots_reference(&w, &rows, &mut b);
+                v.push(u64::from(
+                    a.iter()
+                        .zip(&b)
+                        .all(|(x, y)| x.to_f64().to_bits() == y.to_f64().to_bits()),
+                ));
+                let single = dot(&w, &rows[..h]).to_f64().to_bits();
+                v.push(u64::from(
+                    single == dot_reference(&w, &rows[..h]).to_f64().to_bits(),
+                ));
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn simd_dot_products_equal_the_scalar_ones_bit_for_bit() {
+        for seed in [0.0, 0.7, 2.9] {
+            assert!(
+                bits_of_dots::<f32>(seed).iter().all(|&ok| ok == 1),
+                "f32, seed {seed}"
+            );
+            assert!(
+                bits_of_dots::<f64>(seed).iter().all(|&ok| ok == 1),
+                "f64, seed {seed}"
+            );
+        }
     }
 
     #[test]

@@ -34,8 +34,12 @@
 //!   step + exact Jacobian 2.4-3.6 us in `f32` (step alone 1.8-1.9 us), 5.6-6.5 us in `f64`;
 //!   burn's batch-1 step 9-11 us in the same runs (3-4x the `f32` step + Jacobian) with the
 //!   baseline x86-64 target (SSE2). Built for the host CPU (`.cargo/config.toml`,
-//!   `target-cpu=native`), criterion gives 2.03 us for the `f32` step + exact Jacobian, 3.28 us
-//!   in `f64` and 9.46 us for burn's batch-1 step in the same run.
+//!   `target-cpu=native`), criterion gave 2.03 us for the `f32` step + exact Jacobian, 3.28 us
+//!   in `f64` and 9.46 us for burn's batch-1 step in the same run; with the dot products and the
+//!   tangent map in explicit SIMD vectors (`wide`, bit-identical) 1.68 us, 3.19 us and 9.06 us.
+//!   Four steps at once ([`SurrogateStep::step_batch`], a bank's observers at one time step):
+//!   6.15 us against 6.75 us one by one in `f32`. A single step streams its 77 KB of `f32` gate
+//!   weights from L2; the batch reads each weight vector once for all four.
 //! - **Backend.** burn's `flex` (pure Rust). `ndarray` was not rebuilt for this crate (the burn
 //!   stack takes ~5 min to rebuild per feature change on 2 cores); the project's probe figures
 //!   (`RUST_NOTES.md`: LSTM training step 1.3 s flex vs 1.9 s ndarray, batch-1 step 18 us vs
@@ -64,6 +68,6 @@ pub mod surrogate;
 pub use classifier::{Classifier, ClassifierConfig, train_classifier};
 pub use error::LearnError;
 pub use surrogate::{
-    LstmMemory, Precision, StepScratch, Surrogate, SurrogateConfig, SurrogateMetrics,
-    SurrogateStep, surrogate_metrics, train_surrogate,
+    BatchScratch, LstmMemory, Precision, StepRequest, StepScratch, Surrogate, SurrogateConfig,
+    SurrogateMetrics, SurrogateStep, surrogate_metrics, train_surrogate,
 };

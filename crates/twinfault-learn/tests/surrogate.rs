@@ -7,7 +7,9 @@ use common::synthetic::{self, DIAGNOSED};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use twinfault_learn::surrogate::data::{Normalization, commands, state_dim, states};
-use twinfault_learn::{Precision, Surrogate, SurrogateConfig, surrogate_metrics, train_surrogate};
+use twinfault_learn::{
+    Precision, StepRequest, Surrogate, SurrogateConfig, surrogate_metrics, train_surrogate,
+};
 
 fn small_config() -> SurrogateConfig {
     SurrogateConfig {
@@ -154,6 +156,76 @@ fn allocation_free_step_equals_the_allocating_one() {
         assert_eq!(mem_a, mem_b);
         assert_eq!(na, nb);
         assert_eq!(da, db);
+    }
+}
+
+type StepOutputs = (Vec<f64>, Vec<f64>, Vec<f64>);
+
+fn output_bits(v: &[StepOutputs]) -> Vec<u64> {
+    v.iter()
+        .flat_map(|(a, b, c)| a.iter().chain(b).chain(c).map(|x| x.to_bits()))
+        .collect()
+}
+
+#[test]
+fn batched_steps_are_bit_identical_to_single_steps() {
+    // Batches of 1..=6 (a partial group of four, then a second group), one and two layers,
+    // both precisions; requests with and without Jacobians; memories diverging over the steps.
+    for (layers, precision) in [
+        (1, Precision::F32),
+        (2, Precision::F32),
+        (2, Precision::F64),
+    ] {
+        let s = untrained(64, layers, 11);
+        let step = s.to_step(precision);
+        let (n, m) = (step.state_dim(), step.input_dim());
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(21);
+        let mut single = step.scratch();
+        let mut batch = step.batch_scratch();
+        for size in 1..=6 {
+            let mut mem_a: Vec<_> = (0..size).map(|_| step.initial_memory()).collect();
+            let mut mem_b = mem_a.clone();
+            for _ in 0..4 {
+                let inputs: Vec<_> = (0..size).map(|_| random_inputs(&s, &mut rng)).collect();
+                let blank: StepOutputs = (vec![0.0; n], vec![0.0; n * n], vec![0.0; n * m]);
+                let mut out_a = vec![blank; size];
+                let mut out_b = out_a.clone();
+                let wants = |o: usize| (o % 3 != 2, o.is_multiple_of(2));
+                for (o, ((x, u), mem)) in inputs.iter().zip(&mut mem_a).enumerate() {
+                    let (xn, dx, du) = &mut out_a[o];
+                    let (want_dx, want_du) = wants(o);
+                    let dx = want_dx.then_some(&mut dx[..]);
+                    let du = (want_dx && want_du).then_some(&mut du[..]);
+                    step.step_into(mem, &mut single, x, u, xn, dx, du);
+                }
+                let mut requests: Vec<StepRequest<'_>> = inputs
+                    .iter()
+                    .zip(&mut mem_b)
+                    .zip(&mut out_b)
+                    .enumerate()
+                    .map(|(o, (((x, u), memory), (xn, dx, du)))| {
+                        let (want_dx, want_du) = wants(o);
+                        StepRequest {
+                            memory,
+                            x,
+                            u,
+                            x_next: xn,
+                            dx: want_dx.then_some(&mut dx[..]),
+                            du: (want_dx && want_du).then_some(&mut du[..]),
+                        }
+                    })
+                    .collect();
+                step.step_batch(&mut requests, &mut batch);
+                drop(requests);
+                assert_eq!(mem_a, mem_b, "memories, batch of {size}");
+                assert_eq!(
+                    output_bits(&out_a),
+                    output_bits(&out_b),
+                    "outputs, batch of {size}"
+                );
+                assert!(out_a.iter().all(|(xn, _, _)| xn.iter().any(|v| *v != 0.0)));
+            }
+        }
     }
 }
 

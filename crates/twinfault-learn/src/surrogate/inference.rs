@@ -112,6 +112,23 @@ impl<T: Real> Net<T> {
         }
     }
 
+    /// Loads `x`, `u` and the memory into the scratch.
+    fn load(&self, mem: &LstmMemory, s: &mut Scratch<T>, x: &[f64], u: &[f64], x_next: &[f64]) {
+        let n = self.n;
+        assert_eq!(x.len(), n, "state length");
+        assert_eq!(u.len(), self.m, "command length");
+        assert_eq!(x_next.len(), n, "next-state length");
+        for (d, &v) in s.input.iter_mut().zip(x.iter().chain(u)) {
+            *d = T::from_f64(v);
+        }
+        for (d, &v) in s.h.iter_mut().zip(&mem.h) {
+            *d = T::from_f64(v);
+        }
+        for (d, &v) in s.c.iter_mut().zip(&mem.c) {
+            *d = T::from_f64(v);
+        }
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn run(
         &self,
@@ -123,25 +140,74 @@ impl<T: Real> Net<T> {
         dx: Option<&mut [f64]>,
         du: Option<&mut [f64]>,
     ) {
-        let (n, m, hs) = (self.n, self.m, self.hidden);
-        assert_eq!(x.len(), n, "state length");
-        assert_eq!(u.len(), m, "command length");
-        assert_eq!(x_next.len(), n, "next-state length");
-        for (d, &v) in s.input.iter_mut().zip(x.iter().chain(u)) {
-            *d = T::from_f64(v);
-        }
-        for (d, &v) in s.h.iter_mut().zip(&mem.h) {
-            *d = T::from_f64(v);
-        }
-        for (d, &v) in s.c.iter_mut().zip(&mem.c) {
-            *d = T::from_f64(v);
-        }
+        self.load(mem, s, x, u, x_next);
+        let hs = self.hidden;
         for (l, cell) in self.cells.iter().enumerate() {
             let h = &mut s.h[l * hs..(l + 1) * hs];
             let c = &mut s.c[l * hs..(l + 1) * hs];
             cell.step(&s.input[..cell.d_in], h, c, &mut s.traces[l]);
             s.input[..hs].copy_from_slice(h);
         }
+        self.finish(mem, s, x, x_next, dx, du);
+    }
+
+    /// [`run`](Self::run) for several independent steps, each layer's pre-activations formed
+    /// for all of them per pass over its weights; each step's results are bit-for-bit those of
+    /// `run`.
+    fn run_batch(&self, requests: &mut [StepRequest<'_>], b: &mut Batch<T>) {
+        let hs = self.hidden;
+        let k = requests.len();
+        if b.scratches.len() < k {
+            let more = k - b.scratches.len();
+            b.scratches.extend((0..more).map(|_| self.scratch()));
+        }
+        let scratches = &mut b.scratches[..k];
+        for (r, s) in requests.iter().zip(scratches.iter_mut()) {
+            self.load(r.memory, s, r.x, r.u, r.x_next);
+        }
+        for (l, cell) in self.cells.iter().enumerate() {
+            let width = hs + cell.d_in;
+            b.acts.resize(k * width, T::ZERO);
+            for (a, s) in b.acts.chunks_exact_mut(width).zip(scratches.iter()) {
+                a[..hs].copy_from_slice(&s.h[l * hs..(l + 1) * hs]);
+                a[hs..].copy_from_slice(&s.input[..cell.d_in]);
+            }
+            let acts: Vec<&[T]> = b.acts.chunks_exact(width).collect();
+            let mut outs: Vec<&mut [T]> = scratches
+                .iter_mut()
+                .map(|s| s.traces[l].padded.as_mut_slice())
+                .collect();
+            cell.preactivations_batch(&acts, &mut outs);
+            for s in scratches.iter_mut() {
+                let h = &mut s.h[l * hs..(l + 1) * hs];
+                let c = &mut s.c[l * hs..(l + 1) * hs];
+                cell.activate(h, c, &mut s.traces[l]);
+                s.input[..hs].copy_from_slice(h);
+            }
+        }
+        for (r, s) in requests.iter_mut().zip(scratches.iter_mut()) {
+            self.finish(
+                r.memory,
+                s,
+                r.x,
+                r.x_next,
+                r.dx.as_deref_mut(),
+                r.du.as_deref_mut(),
+            );
+        }
+    }
+
+    /// The head, the memory written back and the Jacobians, once the layers have run.
+    fn finish(
+        &self,
+        mem: &mut LstmMemory,
+        s: &mut Scratch<T>,
+        x: &[f64],
+        x_next: &mut [f64],
+        dx: Option<&mut [f64]>,
+        du: Option<&mut [f64]>,
+    ) {
+        let (n, m, hs) = (self.n, self.m, self.hidden);
         let top = &s.h[(self.cells.len() - 1) * hs..];
         for i in 0..n {
             let y = s.head_b_plus(self, i, top);
@@ -212,6 +278,42 @@ impl<T: Real> Scratch<T> {
         net.head_b[i] + dot(&net.head_t[i * hs..(i + 1) * hs], top)
     }
 }
+
+/// One step of [`SurrogateStep::step_batch`]: the arguments of
+/// [`step_into`](SurrogateStep::step_into), the memory advanced in place.
+#[derive(Debug)]
+pub struct StepRequest<'a> {
+    /// The memory before the step; after it, the advanced memory.
+    pub memory: &'a mut LstmMemory,
+    /// `x_{k-1}` (n).
+    pub x: &'a [f64],
+    /// `u_k` (m).
+    pub u: &'a [f64],
+    /// Receives `x_k` (n).
+    pub x_next: &'a mut [f64],
+    /// Receives `d x_k / d x_{k-1}` (n x n, row-major) when given.
+    pub dx: Option<&'a mut [f64]>,
+    /// Receives `d x_k / d u_k` (n x m, row-major) when given.
+    pub du: Option<&'a mut [f64]>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Batch<T> {
+    scratches: Vec<Scratch<T>>,
+    /// `[h; input]` of every step of the batch, for the current layer.
+    acts: Vec<T>,
+}
+
+#[derive(Debug, Clone)]
+enum BatchKind {
+    F32(Batch<f32>),
+    F64(Batch<f64>),
+}
+
+/// Reusable buffers for [`SurrogateStep::step_batch`] (grown to the largest batch seen); make one
+/// per thread with [`SurrogateStep::batch_scratch`].
+#[derive(Debug, Clone)]
+pub struct BatchScratch(BatchKind);
 
 #[derive(Debug, Clone)]
 enum Kernel {
@@ -416,6 +518,30 @@ impl SurrogateStep {
             (Kernel::F32(k), ScratchKind::F32(s)) => k.run(mem, s, x, u, x_next, dx, du),
             (Kernel::F64(k), ScratchKind::F64(s)) => k.run(mem, s, x, u, x_next, dx, du),
             _ => panic!("scratch of another precision than the step"),
+        }
+    }
+
+    /// Buffers for [`step_batch`](Self::step_batch).
+    pub fn batch_scratch(&self) -> BatchScratch {
+        BatchScratch(match &self.kernel {
+            Kernel::F32(_) => BatchKind::F32(Batch::default()),
+            Kernel::F64(_) => BatchKind::F64(Batch::default()),
+        })
+    }
+
+    /// Several independent [`step_into`](Self::step_into) calls at once, e.g. the observers of
+    /// a filter bank at one time step. A single step at hidden size 64 waits for its gate
+    /// weights to stream in from the L2 cache; here each weight vector loaded serves up to four
+    /// steps. Every request's results are bit-for-bit those of `step_into` on the same
+    /// arguments.
+    ///
+    /// # Panics
+    /// If a slice has the wrong length or `scratch` came from a step of another precision.
+    pub fn step_batch(&self, requests: &mut [StepRequest<'_>], scratch: &mut BatchScratch) {
+        match (&self.kernel, &mut scratch.0) {
+            (Kernel::F32(k), BatchKind::F32(b)) => k.run_batch(requests, b),
+            (Kernel::F64(k), BatchKind::F64(b)) => k.run_batch(requests, b),
+            _ => panic!("batch scratch of another precision than the step"),
         }
     }
 
