@@ -3,22 +3,28 @@
 //! One EKF per [`Mode`], all sharing one [`DynamicsModel`]. The nominal observer runs first and
 //! feeds the [`ResidualDetector`]: a detection gives the onset estimate `τ`, and every
 //! [`Mode::Stuck`] observer runs the trajectory with its input held from `τ` on (before `τ` it is
-//! bit-for-bit the nominal observer). [`Mode::StuckAugmented`] observers estimate the stuck value
+//! bit-for-bit the nominal observer, so it starts from the nominal observer's kept estimate at `τ`
+//! instead of recomputing those steps). [`Mode::StuckAugmented`] observers estimate the stuck value
 //! as an extra state from the first step and need no onset. Each observer's residual RMSE is
 //! `sqrt(mean_k ‖z_k − h(x̂_{k|k-1})‖²)` over the whole trajectory (innovations, so that a wrong
 //! mode cannot hide behind the correction step); the [`DecisionRule`] turns them into a decision.
 //! The online variant is [`OnlineBank`](crate::OnlineBank); both share the code below and reach
 //! the same decision on the same data.
+//!
+//! Observers due at the same step (the stuck ones after `τ`, the nominal and augmented ones) have
+//! their model transitions computed in one [`DynamicsModel::transition_jacobian_batch`] call when
+//! the model offers one; the results are bit-for-bit those of stepping them one at a time.
 
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use crate::batch::{Recorder, Replay, Slot, run_batch};
 use crate::detect::{Detection, DetectionConfig, ResidualDetector};
 use crate::ekf::{EkfConfig, EkfCore, NoiseMatrices};
 use crate::error::FilterError;
 use crate::mmae::{MmaeConfig, ModeProbabilities};
 use crate::model::{DynamicsModel, ModelDims};
-use crate::modes::{AugmentedModel, AugmentedScratch, HoldValue, Mode, StuckModel};
+use crate::modes::{Adapter, AugmentedScratch, HoldValue, Mode};
 
 /// How the bank turns the observers' residuals into a decision.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -559,6 +565,46 @@ pub(crate) struct Engine<M: DynamicsModel> {
     ll_row: Vec<f64>,
     window_trace: Vec<Option<f64>>,
     pub(crate) steps: usize,
+    /// Per observer, its batched transition of the coming step.
+    slots: Vec<Slot<M::Memory>>,
+    /// Whether to batch the observers' transitions: exact Jacobians are configured and the model
+    /// has not declined a batch.
+    batching: bool,
+    /// Outputs of a recording call (never read).
+    rec_x: Vec<f64>,
+    rec_dx: DMatrix<f64>,
+    /// The nominal observer's estimates after each step (`x̂`, `P`, memory), kept when the bank
+    /// has plain stuck observers: before its onset a stuck observer is the nominal one, so it
+    /// starts from here at its onset instead of recomputing the steps before.
+    history: NominalHistory<M::Memory>,
+}
+
+/// The nominal observer's estimates after steps `0..len`, in reused buffers.
+struct NominalHistory<Mem> {
+    keep: bool,
+    len: usize,
+    x: Vec<f64>,
+    cov: Vec<f64>,
+    memory: Vec<Mem>,
+}
+
+impl<Mem: Clone> NominalHistory<Mem> {
+    fn push(&mut self, core: &EkfCore<Mem>) {
+        let (n, k) = (core.state().len(), self.len);
+        let x = core.state();
+        let cov = core.covariance().as_slice();
+        if self.x.len() < (k + 1) * n {
+            self.x.resize((k + 1) * n, 0.0);
+            self.cov.resize((k + 1) * n * n, 0.0);
+        }
+        self.x[k * n..(k + 1) * n].copy_from_slice(x);
+        self.cov[k * n * n..(k + 1) * n * n].copy_from_slice(cov);
+        match self.memory.get_mut(k) {
+            Some(m) => m.clone_from(core.memory()),
+            None => self.memory.push(core.memory().clone()),
+        }
+        self.len += 1;
+    }
 }
 
 fn argmin_by(values: &[f64], keep: impl Fn(usize) -> bool) -> Option<usize> {
@@ -673,6 +719,17 @@ impl<M: DynamicsModel> Engine<M> {
             ll_row: vec![0.0; modes],
             window_trace: Vec::new(),
             steps: 0,
+            slots: (0..modes).map(|_| Slot::new(n, m)).collect(),
+            batching: raw.ekf.jacobian.exact,
+            rec_x: vec![0.0; n + 1],
+            rec_dx: DMatrix::zeros(n + 1, n + 1),
+            history: NominalHistory {
+                keep: cfg.modes.iter().any(|m| matches!(m, Mode::Stuck { .. })),
+                len: 0,
+                x: Vec::new(),
+                cov: Vec::new(),
+                memory: Vec::new(),
+            },
             cfg,
         })
     }
@@ -707,6 +764,8 @@ impl<M: DynamicsModel> Engine<M> {
                 0
             };
         }
+        self.slots.iter_mut().for_each(Slot::clear);
+        self.history.len = 0;
         self.detector.reset();
         self.tracker.reset();
         self.window_trace.clear();
@@ -714,66 +773,110 @@ impl<M: DynamicsModel> Engine<M> {
         Ok(())
     }
 
+    /// Observer `i`'s adapter at step `k`. Fixes the held value of a stuck observer at its onset
+    /// and the initial `θ` of a stuck-augmented one; calling it again for the same step (the
+    /// recording pass, then the step) gives the same adapter.
+    fn adapter(&mut self, i: usize, k: usize, u: &[f64], u_prev: &[f64]) -> Adapter {
+        let o = &mut self.obs[i];
+        match o.mode {
+            Mode::Nominal => Adapter::Plain,
+            Mode::Stuck { .. } if k < o.onset => Adapter::Plain,
+            Mode::Stuck { input } => {
+                let value = match o.hold {
+                    Some(v) if k != o.onset => v,
+                    _ => match self.cfg.hold[input] {
+                        HoldValue::Command => u_prev[input],
+                        HoldValue::Estimate(j) => o.core.state()[j],
+                    },
+                };
+                o.hold = Some(value);
+                Adapter::Stuck { input, value }
+            }
+            Mode::StuckAugmented { input } => {
+                if k == 0 {
+                    let n = self.x0.len();
+                    o.core.state_mut()[n] = match self.cfg.hold[input] {
+                        HoldValue::Command => u[input],
+                        HoldValue::Estimate(j) => self.x0[j],
+                    };
+                }
+                Adapter::Augmented {
+                    input,
+                    offset: false,
+                }
+            }
+            // θ starts at 0 (the state vector is zeroed past the model's state).
+            Mode::OffsetAugmented { input } => Adapter::Augmented {
+                input,
+                offset: true,
+            },
+        }
+    }
+
+    /// Computes, in one batch, the transitions that the observers `include` picks (among those
+    /// whose next step is `k`) will ask for at step `k`; their [`step_observer`](Self::step_observer)
+    /// calls are then answered from it. Does nothing unless at least two are due and the model
+    /// batches.
+    fn batch_step(&mut self, k: usize, u: &[f64], u_prev: &[f64], include: impl Fn(&Mode) -> bool) {
+        if !self.batching {
+            return;
+        }
+        let due: Vec<usize> = (0..self.obs.len())
+            .filter(|&i| {
+                let o = &self.obs[i];
+                include(&o.mode) && o.sq.len() == k && o.diverged.is_none()
+            })
+            .collect();
+        if due.len() < 2 {
+            return;
+        }
+        for &i in &due {
+            let adapter = self.adapter(i, k, u, u_prev);
+            let o = &self.obs[i];
+            let dim = o.core.dims().0;
+            let mut recorder = Recorder {
+                inner: &self.model,
+                slot: &mut self.slots[i],
+            };
+            let mut w = adapter.model(&mut recorder, &mut self.u_buf, &mut self.aug);
+            // Computes nothing: the recorder returns `None` once it has noted the call.
+            let _ = w.transition_jacobian(
+                o.core.memory(),
+                o.core.state(),
+                u,
+                &mut self.rec_x[..dim],
+                &mut self.rec_dx,
+                None,
+            );
+        }
+        let memories = self.obs.iter().map(|o| o.core.memory());
+        if !run_batch(&mut self.model, &mut self.slots, memories) {
+            self.batching = false;
+        }
+    }
+
     /// Steps observer `i` at step `k` (which must be its next step).
     fn step_observer(&mut self, i: usize, k: usize, u: &[f64], z: &[f64], u_prev: &[f64]) {
         let trace = self.cfg.raw.trace;
-        let o = &mut self.obs[i];
-        debug_assert_eq!(o.sq.len(), k);
-        let result = if o.diverged.is_some() {
+        debug_assert_eq!(self.obs[i].sq.len(), k);
+        let result = if self.obs[i].diverged.is_some() {
             None
         } else {
-            let r = match o.mode {
-                Mode::Nominal => o.core.step(&mut self.model, u, z),
-                Mode::Stuck { input } => {
-                    if k < o.onset {
-                        o.core.step(&mut self.model, u, z)
-                    } else {
-                        let value = match o.hold {
-                            Some(v) if k != o.onset => v,
-                            _ => match self.cfg.hold[input] {
-                                HoldValue::Command => u_prev[input],
-                                HoldValue::Estimate(j) => o.core.state()[j],
-                            },
-                        };
-                        o.hold = Some(value);
-                        let mut w = StuckModel {
-                            inner: &mut self.model,
-                            input,
-                            value,
-                            u: &mut self.u_buf,
-                        };
-                        o.core.step(&mut w, u, z)
-                    }
-                }
-                Mode::StuckAugmented { input } => {
-                    if k == 0 {
-                        let n = self.x0.len();
-                        o.core.state_mut()[n] = match self.cfg.hold[input] {
-                            HoldValue::Command => u[input],
-                            HoldValue::Estimate(j) => self.x0[j],
-                        };
-                    }
-                    let mut w = AugmentedModel {
-                        inner: &mut self.model,
-                        input,
-                        offset: false,
-                        u: &mut self.u_buf,
-                        scratch: &mut self.aug,
-                    };
-                    o.core.step(&mut w, u, z)
-                }
-                Mode::OffsetAugmented { input } => {
-                    // θ starts at 0 (the state vector is zeroed past the model's state).
-                    let mut w = AugmentedModel {
-                        inner: &mut self.model,
-                        input,
-                        offset: true,
-                        u: &mut self.u_buf,
-                        scratch: &mut self.aug,
-                    };
-                    o.core.step(&mut w, u, z)
-                }
+            let adapter = self.adapter(i, k, u, u_prev);
+            let o = &mut self.obs[i];
+            let slot = &mut self.slots[i];
+            let r = if slot.ready {
+                let mut replay = Replay {
+                    inner: &mut self.model,
+                    slot,
+                };
+                let mut w = adapter.model(&mut replay, &mut self.u_buf, &mut self.aug);
+                o.core.step(&mut w, u, z)
+            } else {
+                let mut w = adapter.model(&mut self.model, &mut self.u_buf, &mut self.aug);
+                o.core.step(&mut w, u, z)
             };
+            self.slots[i].clear();
             match r {
                 Ok(s) => Some(s),
                 Err(_) => {
@@ -782,6 +885,7 @@ impl<M: DynamicsModel> Engine<M> {
                 }
             }
         };
+        let o = &mut self.obs[i];
         match result {
             Some(s) => {
                 o.sq.push(s.squared_norm);
@@ -816,12 +920,17 @@ impl<M: DynamicsModel> Engine<M> {
         with_stuck: bool,
     ) -> Option<Detection> {
         let k = self.steps;
+        let include = |mode: &Mode| with_stuck || !matches!(mode, Mode::Stuck { .. });
+        self.batch_step(k, u, u_prev, include);
         for i in 0..self.obs.len() {
-            if with_stuck || !matches!(self.obs[i].mode, Mode::Stuck { .. }) {
+            if include(&self.obs[i].mode) {
                 self.step_observer(i, k, u, z, u_prev);
             }
         }
         let nom = &self.obs[self.cfg.nominal];
+        if self.history.keep && nom.diverged.is_none() {
+            self.history.push(&nom.core);
+        }
         let det = self.detector.push(nom.sq[k], nom.trace_s);
         if self.cfg.raw.trace {
             self.window_trace.push(self.detector.window_rmse());
@@ -838,17 +947,76 @@ impl<M: DynamicsModel> Engine<M> {
         upto: usize,
         sample: impl Fn(usize) -> (&'a [f64], &'a [f64]),
     ) {
+        let is_stuck = |mode: &Mode| matches!(mode, Mode::Stuck { .. });
+        let mut start = upto + 1;
         for i in 0..self.obs.len() {
-            if !matches!(self.obs[i].mode, Mode::Stuck { .. }) {
+            if !is_stuck(&self.obs[i].mode) {
                 continue;
             }
             self.obs[i].onset = onset;
-            for k in self.obs[i].sq.len()..=upto {
-                let (u, z) = sample(k);
-                let (u_prev, _) = sample(k.saturating_sub(1));
-                self.step_observer(i, k, u, z, u_prev);
+            if self.obs[i].sq.is_empty() {
+                self.start_from_nominal(i, onset.min(upto + 1));
+            }
+            start = start.min(self.obs[i].sq.len());
+        }
+        // In lockstep, so that their transitions can be batched.
+        for k in start..=upto {
+            let (u, z) = sample(k);
+            let (u_prev, _) = sample(k.saturating_sub(1));
+            self.batch_step(k, u, u_prev, is_stuck);
+            for i in 0..self.obs.len() {
+                if is_stuck(&self.obs[i].mode) && self.obs[i].sq.len() == k {
+                    self.step_observer(i, k, u, z, u_prev);
+                }
             }
         }
+    }
+
+    /// Gives a not-yet-started stuck observer the nominal observer's records and estimate of
+    /// steps `0..onset`: before its onset it computes exactly what the nominal one did.
+    fn start_from_nominal(&mut self, i: usize, onset: usize) {
+        let nominal = self.cfg.nominal;
+        let (done, diverged) = {
+            let nom = &self.obs[nominal];
+            (nom.sq.len(), nom.diverged)
+        };
+        // Steps the history can replace: those the nominal observer has run and kept.
+        let shared = match diverged {
+            Some(d) if d < onset => onset.min(done),
+            _ => onset.min(self.history.len),
+        };
+        if shared == 0 {
+            return;
+        }
+        let (before, after) = self.obs.split_at_mut(i.max(nominal));
+        let (o, nom) = if i > nominal {
+            (&mut after[0], &before[nominal])
+        } else {
+            (&mut before[i], &after[0])
+        };
+        o.sq.extend_from_slice(&nom.sq[..shared]);
+        o.ll.extend_from_slice(&nom.ll[..shared]);
+        if self.cfg.raw.trace {
+            let p = self.cfg.dims.measurement;
+            let n = nom.core.dims().0;
+            o.trace_z.extend_from_slice(&nom.trace_z[..shared * p]);
+            o.trace_x.extend_from_slice(&nom.trace_x[..shared * n]);
+        }
+        match diverged {
+            Some(d) if d < shared => o.diverged = Some(d),
+            _ => {
+                let n = nom.core.dims().0;
+                let k = shared - 1;
+                let h = &self.history;
+                o.core.resume(
+                    &h.x[k * n..(k + 1) * n],
+                    &h.cov[k * n * n..(k + 1) * n * n],
+                    &h.memory[k],
+                    nom.core.steps().min(shared),
+                );
+            }
+        }
+        o.trace_s = f64::NAN;
     }
 
     /// Whether the plain stuck observers have been started.

@@ -321,6 +321,16 @@ impl<Mem: Clone> EkfCore<Mem> {
         Ok(())
     }
 
+    /// Continues from an estimate saved from a filter of the same dimensions after `steps`
+    /// updates: `x̂`, `P` (column-major) and the model memory. The filter then computes exactly
+    /// what the saved one computed next.
+    pub(crate) fn resume(&mut self, x: &[f64], cov: &[f64], memory: &Mem, steps: usize) {
+        self.x.as_mut_slice().copy_from_slice(x);
+        self.cov.as_mut_slice().copy_from_slice(cov);
+        self.memory.clone_from(memory);
+        self.steps = steps;
+    }
+
     /// The prediction step: `x̂ ← f(x̂, u)`, `P ← F P Fᵀ + Q`, memory advanced.
     pub fn predict<M>(&mut self, model: &mut M, u: &[f64]) -> Result<(), FilterError>
     where

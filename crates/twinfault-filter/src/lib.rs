@@ -51,7 +51,33 @@
 //! ```
 #![warn(missing_docs)]
 
+/// The methods of a model adapter that passes dimensions, memory and measurements through to
+/// `self.inner` unchanged (inside an `impl DynamicsModel` block).
+macro_rules! delegate_to_inner {
+    () => {
+        fn state_dim(&self) -> usize {
+            self.inner.state_dim()
+        }
+        fn input_dim(&self) -> usize {
+            self.inner.input_dim()
+        }
+        fn measurement_dim(&self) -> usize {
+            self.inner.measurement_dim()
+        }
+        fn initial_memory(&self) -> Self::Memory {
+            self.inner.initial_memory()
+        }
+        fn measure(&self, x: &[f64], z: &mut [f64]) {
+            self.inner.measure(x, z)
+        }
+        fn measure_jacobian(&self, x: &[f64], h: &mut nalgebra::DMatrix<f64>) -> bool {
+            self.inner.measure_jacobian(x, h)
+        }
+    };
+}
+
 mod bank;
+mod batch;
 pub mod calibrate;
 pub mod detect;
 mod ekf;
@@ -75,6 +101,6 @@ pub use ekf::{Covariance, Ekf, EkfConfig, EkfCore, NoiseMatrices, StepStats};
 pub use error::FilterError;
 pub use jacobian::{DifferenceScheme, JacobianConfig};
 pub use mmae::{MmaeConfig, ModeProbabilities};
-pub use model::{DynamicsModel, ModelDims};
+pub use model::{DynamicsModel, ModelDims, TransitionRequest};
 pub use modes::{HoldValue, Mode};
 pub use online::{Event, OnlineBank};

@@ -50,6 +50,18 @@ pub trait DynamicsModel {
     ) -> Option<Self::Memory> {
         None
     }
+    /// Several [`transition_jacobian`](Self::transition_jacobian) calls at once (the observers
+    /// of a bank at one time step), for models that compute them faster together. Returns
+    /// `false`, and writes nothing, when the model has no batched form (the default); the bank
+    /// then steps its observers one at a time. A model that returns `true` must have filled
+    /// every request exactly as `transition_jacobian` would (`memory_next` set): the bank's
+    /// results may not depend on whether it batched.
+    fn transition_jacobian_batch(
+        &mut self,
+        _requests: &mut [TransitionRequest<'_, Self::Memory>],
+    ) -> bool {
+        false
+    }
     /// Writes `h(x)` into `z`.
     fn measure(&self, x: &[f64], z: &mut [f64]);
     /// Optionally the exact measurement Jacobian `∂h/∂x` (p×n) written into `h`; returns `false`
@@ -94,12 +106,38 @@ impl<M: DynamicsModel + ?Sized> DynamicsModel for &mut M {
     ) -> Option<Self::Memory> {
         (**self).transition_jacobian(memory, x, u, x_next, dx, du)
     }
+    fn transition_jacobian_batch(
+        &mut self,
+        requests: &mut [TransitionRequest<'_, Self::Memory>],
+    ) -> bool {
+        (**self).transition_jacobian_batch(requests)
+    }
     fn measure(&self, x: &[f64], z: &mut [f64]) {
         (**self).measure(x, z)
     }
     fn measure_jacobian(&self, x: &[f64], h: &mut DMatrix<f64>) -> bool {
         (**self).measure_jacobian(x, h)
     }
+}
+
+/// One call of [`DynamicsModel::transition_jacobian_batch`]: the arguments of
+/// [`transition_jacobian`](DynamicsModel::transition_jacobian) and where its results go.
+#[derive(Debug)]
+pub struct TransitionRequest<'a, Mem> {
+    /// The memory before the transition.
+    pub memory: &'a Mem,
+    /// `x` (n).
+    pub x: &'a [f64],
+    /// `u` (m).
+    pub u: &'a [f64],
+    /// Receives `f(x, u)` (n).
+    pub x_next: &'a mut [f64],
+    /// Receives `∂f/∂x` (n×n).
+    pub dx: &'a mut DMatrix<f64>,
+    /// Receives `∂f/∂u` (n×m) when given.
+    pub du: Option<&'a mut DMatrix<f64>>,
+    /// Receives the advanced memory.
+    pub memory_next: Option<Mem>,
 }
 
 /// The three dimensions of a model, for validating configurations against it.

@@ -103,18 +103,7 @@ pub(crate) struct StuckModel<'a, M> {
 
 impl<M: DynamicsModel> DynamicsModel for StuckModel<'_, M> {
     type Memory = M::Memory;
-    fn state_dim(&self) -> usize {
-        self.inner.state_dim()
-    }
-    fn input_dim(&self) -> usize {
-        self.inner.input_dim()
-    }
-    fn measurement_dim(&self) -> usize {
-        self.inner.measurement_dim()
-    }
-    fn initial_memory(&self) -> Self::Memory {
-        self.inner.initial_memory()
-    }
+    delegate_to_inner!();
     fn transition(
         &mut self,
         memory: &Self::Memory,
@@ -144,12 +133,6 @@ impl<M: DynamicsModel> DynamicsModel for StuckModel<'_, M> {
             du.column_mut(self.input).fill(0.0);
         }
         Some(mem)
-    }
-    fn measure(&self, x: &[f64], z: &mut [f64]) {
-        self.inner.measure(x, z)
-    }
-    fn measure_jacobian(&self, x: &[f64], h: &mut DMatrix<f64>) -> bool {
-        self.inner.measure_jacobian(x, h)
     }
 }
 
@@ -266,5 +249,102 @@ impl<M: DynamicsModel> DynamicsModel for AugmentedModel<'_, M> {
         h.view_mut((0, 0), (hb.nrows(), n)).copy_from(&*hb);
         h.column_mut(n).fill(0.0);
         true
+    }
+}
+
+/// How one observer's model differs from the bank's model at one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Adapter {
+    /// The model as it is (nominal, or a stuck observer before its onset).
+    Plain,
+    /// [`StuckModel`] with input `input` held at `value`.
+    Stuck { input: usize, value: f64 },
+    /// [`AugmentedModel`] on input `input`.
+    Augmented { input: usize, offset: bool },
+}
+
+impl Adapter {
+    /// The adapted model over `inner`, borrowing the adapters' buffers.
+    pub(crate) fn model<'a, M>(
+        self,
+        inner: &'a mut M,
+        u: &'a mut [f64],
+        scratch: &'a mut AugmentedScratch,
+    ) -> ObserverModel<'a, M> {
+        match self {
+            Adapter::Plain => ObserverModel::Plain(inner),
+            Adapter::Stuck { input, value } => ObserverModel::Stuck(StuckModel {
+                inner,
+                input,
+                value,
+                u,
+            }),
+            Adapter::Augmented { input, offset } => ObserverModel::Augmented(AugmentedModel {
+                inner,
+                input,
+                offset,
+                u,
+                scratch,
+            }),
+        }
+    }
+}
+
+/// One observer's model: the bank's model through its mode's adapter.
+pub(crate) enum ObserverModel<'a, M> {
+    Plain(&'a mut M),
+    Stuck(StuckModel<'a, M>),
+    Augmented(AugmentedModel<'a, M>),
+}
+
+macro_rules! dispatch {
+    ($self:ident, $m:ident => $e:expr) => {
+        match $self {
+            ObserverModel::Plain($m) => $e,
+            ObserverModel::Stuck($m) => $e,
+            ObserverModel::Augmented($m) => $e,
+        }
+    };
+}
+
+impl<M: DynamicsModel> DynamicsModel for ObserverModel<'_, M> {
+    type Memory = M::Memory;
+    fn state_dim(&self) -> usize {
+        dispatch!(self, m => m.state_dim())
+    }
+    fn input_dim(&self) -> usize {
+        dispatch!(self, m => m.input_dim())
+    }
+    fn measurement_dim(&self) -> usize {
+        dispatch!(self, m => m.measurement_dim())
+    }
+    fn initial_memory(&self) -> Self::Memory {
+        dispatch!(self, m => m.initial_memory())
+    }
+    fn transition(
+        &mut self,
+        memory: &Self::Memory,
+        x: &[f64],
+        u: &[f64],
+        x_next: &mut [f64],
+    ) -> Self::Memory {
+        dispatch!(self, m => m.transition(memory, x, u, x_next))
+    }
+    fn transition_jacobian(
+        &mut self,
+        memory: &Self::Memory,
+        x: &[f64],
+        u: &[f64],
+        x_next: &mut [f64],
+        dx: &mut DMatrix<f64>,
+        du: Option<&mut DMatrix<f64>>,
+    ) -> Option<Self::Memory> {
+        dispatch!(self, m => m.transition_jacobian(memory, x, u, x_next, dx, du))
+    }
+    fn measure(&self, x: &[f64], z: &mut [f64]) {
+        dispatch!(self, m => m.measure(x, z))
+    }
+    fn measure_jacobian(&self, x: &[f64], h: &mut DMatrix<f64>) -> bool {
+        dispatch!(self, m => m.measure_jacobian(x, h))
     }
 }

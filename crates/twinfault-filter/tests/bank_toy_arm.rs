@@ -7,10 +7,12 @@ mod common;
 use std::sync::OnceLock;
 
 use common::{ServoArm, randn, rng};
+use nalgebra::DMatrix;
 use rand::RngExt;
 use twinfault_filter::{
-    BankConfig, Calibration, CalibrationConfig, Covariance, DecisionRule, Diagnosis, EkfConfig,
-    Event, HoldValue, JacobianConfig, Mode, ObserverBank, OnlineBank, calibrate,
+    BankConfig, Calibration, CalibrationConfig, Covariance, DecisionRule, Diagnosis, DynamicsModel,
+    Ekf, EkfConfig, Event, HoldValue, JacobianConfig, Mode, ObserverBank, OnlineBank,
+    TransitionRequest, calibrate,
 };
 
 const STEPS: usize = 300;
@@ -539,4 +541,195 @@ fn end_of_trajectory_criterion_alone() {
         assert_eq!(&online.finish().unwrap(), b);
         assert_eq!(online.events().len(), usize::from(b.detected) * 2);
     }
+}
+
+/// [`ServoArm`] with a batched transition (one by one inside), counting the batches.
+struct BatchedArm {
+    inner: ServoArm,
+    batches: usize,
+}
+
+impl DynamicsModel for BatchedArm {
+    type Memory = ();
+    fn state_dim(&self) -> usize {
+        self.inner.state_dim()
+    }
+    fn input_dim(&self) -> usize {
+        self.inner.input_dim()
+    }
+    fn measurement_dim(&self) -> usize {
+        self.inner.measurement_dim()
+    }
+    fn initial_memory(&self) {}
+    fn transition(&mut self, m: &(), x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        self.inner.transition(m, x, u, x_next)
+    }
+    fn transition_jacobian(
+        &mut self,
+        m: &(),
+        x: &[f64],
+        u: &[f64],
+        x_next: &mut [f64],
+        dx: &mut DMatrix<f64>,
+        du: Option<&mut DMatrix<f64>>,
+    ) -> Option<()> {
+        self.inner.transition_jacobian(m, x, u, x_next, dx, du)
+    }
+    fn transition_jacobian_batch(&mut self, requests: &mut [TransitionRequest<'_, ()>]) -> bool {
+        self.batches += 1;
+        for r in requests.iter_mut() {
+            r.memory_next = self.inner.transition_jacobian(
+                r.memory,
+                r.x,
+                r.u,
+                r.x_next,
+                r.dx,
+                r.du.as_deref_mut(),
+            );
+        }
+        true
+    }
+    fn measure(&self, x: &[f64], z: &mut [f64]) {
+        self.inner.measure(x, z)
+    }
+    fn measure_jacobian(&self, x: &[f64], h: &mut DMatrix<f64>) -> bool {
+        self.inner.measure_jacobian(x, h)
+    }
+}
+
+#[test]
+fn batched_transitions_change_no_bit_of_the_diagnosis() {
+    // Plain stuck, augmented and offset observers together, traces and probability histories
+    // on; batch and online banks, with a model that batches and one that does not.
+    let mut modes = BankConfig::standard_modes(3);
+    modes.extend((0..3).map(|input| Mode::StuckAugmented { input }));
+    modes.push(Mode::OffsetAugmented { input: 1 });
+    let mut cfg = calibrated(base_config(modes, estimate_hold()));
+    cfg.trace = true;
+    cfg.mmae.record_history = true;
+    let mut plain = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
+    let batched_arm = BatchedArm {
+        inner: ServoArm::new(true),
+        batches: 0,
+    };
+    let mut batched = ObserverBank::new(batched_arm, &cfg).unwrap();
+    let mut online = OnlineBank::new(
+        BatchedArm {
+            inner: ServoArm::new(true),
+            batches: 0,
+        },
+        &cfg,
+    )
+    .unwrap();
+    for t in fixture().test.iter().step_by(5) {
+        let a = plain.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        let b = batched.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        assert!(a == b, "batched and plain diagnoses differ");
+        online.start(&t.x0).unwrap();
+        for (u, z) in t.u.iter().zip(&t.z) {
+            online.push(u, z).unwrap();
+        }
+        assert!(
+            online.finish().unwrap() == a,
+            "online batched diagnosis differs"
+        );
+    }
+    assert!(batched.model().batches > 0, "the bank never batched");
+}
+
+/// `ServoArm` with input `input` replaced by `value` from its `from`-th transition on.
+struct HeldFrom {
+    inner: ServoArm,
+    input: usize,
+    from: usize,
+    value: f64,
+    calls: usize,
+}
+
+impl DynamicsModel for HeldFrom {
+    type Memory = ();
+    fn state_dim(&self) -> usize {
+        3
+    }
+    fn input_dim(&self) -> usize {
+        3
+    }
+    fn measurement_dim(&self) -> usize {
+        2
+    }
+    fn initial_memory(&self) {}
+    fn transition(&mut self, m: &(), x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        let mut held = u.to_vec();
+        if self.calls >= self.from {
+            held[self.input] = self.value;
+        }
+        self.inner.transition(m, x, &held, x_next)
+    }
+    fn transition_jacobian(
+        &mut self,
+        m: &(),
+        x: &[f64],
+        u: &[f64],
+        x_next: &mut [f64],
+        dx: &mut DMatrix<f64>,
+        du: Option<&mut DMatrix<f64>>,
+    ) -> Option<()> {
+        let mut held = u.to_vec();
+        if self.calls >= self.from {
+            held[self.input] = self.value;
+        }
+        self.calls += 1;
+        self.inner.transition_jacobian(m, x, &held, x_next, dx, du)
+    }
+    fn measure(&self, x: &[f64], z: &mut [f64]) {
+        self.inner.measure(x, z)
+    }
+    fn measure_jacobian(&self, x: &[f64], h: &mut DMatrix<f64>) -> bool {
+        self.inner.measure_jacobian(x, h)
+    }
+}
+
+#[test]
+fn stuck_observers_equal_their_own_filter_run_from_the_start() {
+    // The bank starts each stuck observer from the nominal observer's estimate at the onset
+    // instead of recomputing the steps before it; a stand-alone EKF holding the input from the
+    // onset, run over the whole trajectory, must give the same RMSE to the bit.
+    let cfg = calibrated(base_config(BankConfig::standard_modes(3), Vec::new()));
+    let mut bank = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
+    let mut late_onsets = 0;
+    for t in fixture().test.iter().step_by(3) {
+        let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        let onset = d.onset_estimate.unwrap_or(0);
+        late_onsets += usize::from(onset > 0);
+        for input in 0..3 {
+            let model = HeldFrom {
+                inner: ServoArm::new(true),
+                input,
+                from: onset,
+                value: t.u[onset.saturating_sub(1)][input],
+                calls: 0,
+            };
+            let mut ekf = Ekf::new(model, &cfg.ekf, &t.x0).unwrap();
+            let sq: Vec<f64> =
+                t.u.iter()
+                    .zip(&t.z)
+                    .map(|(u, z)| ekf.step(u, z).unwrap().squared_norm)
+                    .collect();
+            let rmse = (sq.iter().sum::<f64>() / sq.len() as f64).sqrt();
+            assert_eq!(
+                rmse.to_bits(),
+                d.rmse[input + 1].to_bits(),
+                "stuck[{input}], onset {onset}: {rmse} vs {}",
+                d.rmse[input + 1]
+            );
+            assert_eq!(
+                d.hold_values[input + 1],
+                Some(t.u[onset.saturating_sub(1)][input])
+            );
+        }
+    }
+    assert!(
+        late_onsets > 5,
+        "too few onsets after step 0 to test the shared start"
+    );
 }
