@@ -3,8 +3,8 @@
 //! (finite-difference Jacobians by re-simulating from perturbed joint states).
 
 use nalgebra::DMatrix;
-use twinfault_filter::DynamicsModel;
-use twinfault_learn::{LstmMemory, StepScratch, SurrogateStep};
+use twinfault_filter::{DynamicsModel, TransitionRequest};
+use twinfault_learn::{BatchScratch, LstmMemory, StepRequest, StepScratch, SurrogateStep};
 use twinfault_robot::RobotModel;
 use twinfault_twin::{ArmSim, JointState, SimParams, TwinConfig};
 
@@ -15,6 +15,9 @@ pub struct SurrogateModel {
     scratch: StepScratch,
     dx: Vec<f64>,
     du: Vec<f64>,
+    batch: BatchScratch,
+    /// Row-major Jacobians of a batch, one pair per request.
+    batch_jacobians: Vec<(Vec<f64>, Vec<f64>)>,
 }
 
 impl Clone for SurrogateModel {
@@ -29,9 +32,11 @@ impl SurrogateModel {
         let (n, m) = (step.state_dim(), step.input_dim());
         Self {
             scratch: step.scratch(),
+            batch: step.batch_scratch(),
             step,
             dx: vec![0.0; n * n],
             du: vec![0.0; n * m],
+            batch_jacobians: Vec::new(),
         }
     }
 
@@ -110,6 +115,53 @@ impl DynamicsModel for SurrogateModel {
         Some(next)
     }
 
+    fn transition_jacobian_batch(
+        &mut self,
+        requests: &mut [TransitionRequest<'_, LstmMemory>],
+    ) -> bool {
+        let (n, m) = (self.step.state_dim(), self.step.input_dim());
+        if self.batch_jacobians.len() < requests.len() {
+            self.batch_jacobians
+                .resize(requests.len(), (vec![0.0; n * n], vec![0.0; n * m]));
+        }
+        for r in requests.iter_mut() {
+            r.memory_next = Some(r.memory.clone());
+        }
+        let mut steps: Vec<StepRequest<'_>> = requests
+            .iter_mut()
+            .zip(&mut self.batch_jacobians)
+            .map(|(r, (dx, du))| {
+                let want_du = r.du.is_some();
+                StepRequest {
+                    memory: r.memory_next.as_mut().expect("set above"),
+                    x: r.x,
+                    u: r.u,
+                    x_next: &mut *r.x_next,
+                    dx: Some(dx.as_mut_slice()),
+                    du: want_du.then_some(du.as_mut_slice()),
+                }
+            })
+            .collect();
+        self.step.step_batch(&mut steps, &mut self.batch);
+        drop(steps);
+        // Row-major from the step, column-major in nalgebra.
+        for (r, (dx, du)) in requests.iter_mut().zip(&self.batch_jacobians) {
+            for i in 0..n {
+                for j in 0..n {
+                    r.dx[(i, j)] = dx[i * n + j];
+                }
+            }
+            if let Some(out) = r.du.as_deref_mut() {
+                for i in 0..n {
+                    for j in 0..m {
+                        out[(i, j)] = du[i * m + j];
+                    }
+                }
+            }
+        }
+        true
+    }
+
     fn measure(&self, x: &[f64], z: &mut [f64]) {
         z.copy_from_slice(&x[..3]);
     }
@@ -131,6 +183,13 @@ const VELOCITY_BOUND_FACTOR: f64 = 2.0;
 /// replaces. State `[q_1..q_M, q̇_1..q̇_M]` of the diagnosed joints (the others hold their
 /// commands), input the M diagnosed commands, measurement the forward kinematics of `q`. Memory:
 /// the servo set-points (`None` at the start: the servos start at rest where the joints are).
+///
+/// Not bit-pure, unlike [`SurrogateModel`]: rapier moves the joints to `x` by an `f32`
+/// displacement from where the previous call left them, and its solver warm-starts from the
+/// previous step, so the last bits of a transition depend on the calls before it: on the bank's
+/// schedule (which observer steps when) and, with several threads, on which trajectories a
+/// thread's model ran before. Its RMSEs can differ in the fourth significant digit between two
+/// runs of the same experiment (its counts did not, in the runs we compared).
 pub struct PhysicsModel {
     robot: RobotModel,
     params: SimParams,
