@@ -87,7 +87,6 @@ impl DynamicsModel for SurrogateModel {
         dx: &mut DMatrix<f64>,
         du: Option<&mut DMatrix<f64>>,
     ) -> Option<LstmMemory> {
-        let (n, m) = (self.step.state_dim(), self.step.input_dim());
         let mut next = memory.clone();
         let want_du = du.is_some();
         self.step.step_into(
@@ -99,18 +98,9 @@ impl DynamicsModel for SurrogateModel {
             Some(&mut self.dx),
             want_du.then_some(self.du.as_mut_slice()),
         );
-        // Row-major from the step, column-major in nalgebra.
-        for i in 0..n {
-            for j in 0..n {
-                dx[(i, j)] = self.dx[i * n + j];
-            }
-        }
+        copy_row_major(&self.dx, dx);
         if let Some(du) = du {
-            for i in 0..n {
-                for j in 0..m {
-                    du[(i, j)] = self.du[i * m + j];
-                }
-            }
+            copy_row_major(&self.du, du);
         }
         Some(next)
     }
@@ -144,19 +134,10 @@ impl DynamicsModel for SurrogateModel {
             .collect();
         self.step.step_batch(&mut steps, &mut self.batch);
         drop(steps);
-        // Row-major from the step, column-major in nalgebra.
         for (r, (dx, du)) in requests.iter_mut().zip(&self.batch_jacobians) {
-            for i in 0..n {
-                for j in 0..n {
-                    r.dx[(i, j)] = dx[i * n + j];
-                }
-            }
+            copy_row_major(dx, r.dx);
             if let Some(out) = r.du.as_deref_mut() {
-                for i in 0..n {
-                    for j in 0..m {
-                        out[(i, j)] = du[i * m + j];
-                    }
-                }
+                copy_row_major(du, out);
             }
         }
         true
@@ -172,6 +153,16 @@ impl DynamicsModel for SurrogateModel {
             h[(i, i)] = 1.0;
         }
         true
+    }
+}
+
+/// Copies a row-major matrix (the surrogate step's layout) into `out`'s column-major storage.
+fn copy_row_major(src: &[f64], out: &mut DMatrix<f64>) {
+    let cols = out.ncols();
+    for (i, row) in src.chunks_exact(cols).enumerate() {
+        for (j, &v) in row.iter().enumerate() {
+            out[(i, j)] = v;
+        }
     }
 }
 

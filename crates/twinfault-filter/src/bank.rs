@@ -821,16 +821,15 @@ impl<M: DynamicsModel> Engine<M> {
         if !self.batching {
             return;
         }
-        let due: Vec<usize> = (0..self.obs.len())
-            .filter(|&i| {
-                let o = &self.obs[i];
-                include(&o.mode) && o.sq.len() == k && o.diverged.is_none()
-            })
-            .collect();
-        if due.len() < 2 {
+        let due =
+            |o: &Observer<M::Memory>| include(&o.mode) && o.sq.len() == k && o.diverged.is_none();
+        if self.obs.iter().filter(|o| due(o)).count() < 2 {
             return;
         }
-        for &i in &due {
+        for i in 0..self.obs.len() {
+            if !due(&self.obs[i]) {
+                continue;
+            }
             let adapter = self.adapter(i, k, u, u_prev);
             let o = &self.obs[i];
             let dim = o.core.dims().0;
@@ -1012,7 +1011,7 @@ impl<M: DynamicsModel> Engine<M> {
                     &h.x[k * n..(k + 1) * n],
                     &h.cov[k * n * n..(k + 1) * n * n],
                     &h.memory[k],
-                    nom.core.steps().min(shared),
+                    shared,
                 );
             }
         }

@@ -32,8 +32,8 @@ pub trait Real:
     fn to_f64(self) -> f64;
     /// `e^x` for `x` in about `[-80, 80]`, relative error near the type's epsilon, branch-free.
     fn exp(self) -> Self;
-    /// Columns accumulated together in the forward product: eight 128-bit registers' worth, so
-    /// eight independent add chains hide the adds' latency. Four [`Real::Vector`]s.
+    /// Columns accumulated together in the forward product: four [`Real::Vector`]s (32 `f32`
+    /// or 16 `f64` lanes).
     const BLOCK: usize;
     /// The explicit SIMD vector of a quarter block, for [`CellWeights::preactivations_batch`].
     type Vector: Copy + Add<Output = Self::Vector> + Mul<Output = Self::Vector>;
