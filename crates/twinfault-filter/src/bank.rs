@@ -19,7 +19,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::{Recorder, Replay, Slot, run_batch};
-use crate::detect::{Detection, DetectionConfig, ResidualDetector};
+use crate::detect::{Detection, DetectionConfig, DetectionStatistic, ResidualDetector};
 use crate::ekf::{EkfConfig, EkfCore, NoiseMatrices};
 use crate::error::FilterError;
 use crate::mmae::{MmaeConfig, ModeProbabilities};
@@ -314,6 +314,15 @@ impl BankConfig {
         self.detection
             .check()
             .map_err(|e| e.in_section("detection"))?;
+        if self.detection.statistic == DetectionStatistic::LikelihoodRatio
+            && !modes.iter().any(|m| m.is_fault() && m.is_augmented())
+        {
+            return Err(FilterError::config(
+                "detection.statistic",
+                "\"likelihood_ratio\" needs a fault observer that runs from the first step \
+                 (a stuck_augmented or offset_augmented mode)",
+            ));
+        }
         let iso = &self.isolation;
         if !(iso.margin >= 0.0 && iso.margin < 1.0) {
             return Err(FilterError::config(
@@ -354,6 +363,10 @@ pub struct Trace {
     pub states: Vec<Vec<f64>>,
     /// Per observer, `‖y_k‖²` of every step.
     pub squared_norms: Vec<Vec<f64>>,
+    /// Per observer, the innovation log-likelihood `ln N(y_k; 0, S_k)` of every step (`-inf`
+    /// once diverged), what the mode probabilities are computed from.
+    #[serde(default)]
+    pub log_likelihoods: Vec<Vec<f64>>,
     /// The nominal observer's windowed RMSE at every step (`None` before the first full window).
     pub nominal_window_rmse: Vec<Option<f64>>,
 }
@@ -373,11 +386,15 @@ impl Trace {
     }
 }
 
-/// The nominal observer's statistics on one trajectory: what thresholds are calibrated on.
+/// The detector's statistics on one trajectory: what thresholds are calibrated on.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NominalStatistics {
     /// Largest windowed RMSE (`None` if the trajectory is shorter than warm-up plus one window).
     pub max_window_rmse: Option<f64>,
+    /// Largest likelihood-ratio CUSUM of a fault observer against the nominal one (`None`
+    /// without fault observers running from the first step, or within the warm-up).
+    #[serde(default)]
+    pub max_likelihood_cusum: Option<f64>,
     /// Whole-trajectory RMSE (the paper's statistic).
     pub trajectory_rmse: f64,
     /// Mean `‖y_k‖²` after the warm-up (the healthy baseline `μ₀` of the onset estimate).
@@ -563,6 +580,10 @@ pub(crate) struct Engine<M: DynamicsModel> {
     x0: Vec<f64>,
     x0_aug: Vec<f64>,
     ll_row: Vec<f64>,
+    /// The fault observers that run from the first step (the likelihood-ratio detector's), and
+    /// their ratios of the current step.
+    from_start: Vec<usize>,
+    ratios: Vec<f64>,
     window_trace: Vec<Option<f64>>,
     pub(crate) steps: usize,
     /// Per observer, its batched transition of the coming step.
@@ -707,6 +728,9 @@ impl<M: DynamicsModel> Engine<M> {
         }
         let detector = ResidualDetector::new(&raw.detection)?;
         let modes = cfg.modes.len();
+        let from_start: Vec<usize> = (0..modes)
+            .filter(|&i| cfg.modes[i].is_fault() && cfg.modes[i].is_augmented())
+            .collect();
         Ok(Engine {
             model,
             obs,
@@ -717,6 +741,8 @@ impl<M: DynamicsModel> Engine<M> {
             x0: vec![0.0; n],
             x0_aug: vec![0.0; n + 1],
             ll_row: vec![0.0; modes],
+            ratios: vec![0.0; from_start.len()],
+            from_start,
             window_trace: Vec::new(),
             steps: 0,
             slots: (0..modes).map(|_| Slot::new(n, m)).collect(),
@@ -930,12 +956,27 @@ impl<M: DynamicsModel> Engine<M> {
         if self.history.keep && nom.diverged.is_none() {
             self.history.push(&nom.core);
         }
-        let det = self.detector.push(nom.sq[k], nom.trace_s);
+        let det = self.feed_detector(k);
         if self.cfg.raw.trace {
             self.window_trace.push(self.detector.window_rmse());
         }
         self.steps += 1;
         det
+    }
+
+    /// Feeds step `k` of the nominal observer (and of the fault observers running from the first
+    /// step, for the likelihood ratio) to the detector; returns a new detection.
+    fn feed_detector(&mut self, k: usize) -> Option<Detection> {
+        let nom = &self.obs[self.cfg.nominal];
+        let det = self.detector.push(nom.sq[k], nom.trace_s);
+        if self.from_start.is_empty() {
+            return det;
+        }
+        let ll = nom.ll[k];
+        for (r, &i) in self.ratios.iter_mut().zip(&self.from_start) {
+            *r = self.obs[i].ll[k] - ll;
+        }
+        det.or(self.detector.push_likelihood_ratios(&self.ratios))
     }
 
     /// Runs every plain stuck observer from step 0 through `upto` (inclusive) with its input held
@@ -1054,6 +1095,7 @@ impl<M: DynamicsModel> Engine<M> {
         let tail = &sq[warm..];
         NominalStatistics {
             max_window_rmse: self.detector.max_window_rmse(),
+            max_likelihood_cusum: self.detector.max_likelihood_cusum(),
             trajectory_rmse: self.trajectory_rmse(self.cfg.nominal),
             mean_squared_innovation: tail.iter().sum::<f64>() / tail.len() as f64,
         }
@@ -1111,6 +1153,7 @@ impl<M: DynamicsModel> Engine<M> {
             predicted_measurements: self.obs.iter().map(|o| o.trace_z.clone()).collect(),
             states: self.obs.iter().map(|o| o.trace_x.clone()).collect(),
             squared_norms: self.obs.iter().map(|o| o.sq.clone()).collect(),
+            log_likelihoods: self.obs.iter().map(|o| o.ll.clone()).collect(),
             nominal_window_rmse: self.window_trace.clone(),
         });
         let mut diagnosis = Diagnosis {
@@ -1205,7 +1248,9 @@ impl<M: DynamicsModel> ObserverBank<M> {
         self.run(x0, steps, sample)
     }
 
-    /// Runs only the nominal observer and returns its statistics (for [`calibrate`]).
+    /// Runs the nominal observer, and the fault observers that run from the first step (the
+    /// augmented ones, for the likelihood ratio), and returns the detector's statistics (for
+    /// [`calibrate`]); the plain stuck observers are not run.
     ///
     /// [`calibrate`]: crate::calibrate()
     pub fn nominal_statistics<U: AsRef<[f64]>, Z: AsRef<[f64]>>(
@@ -1223,8 +1268,10 @@ impl<M: DynamicsModel> ObserverBank<M> {
             let (u, z) = sample(k);
             let (u_prev, _) = sample(k.saturating_sub(1));
             e.step_observer(nominal, k, u, z, u_prev);
-            let o = &e.obs[nominal];
-            e.detector.push(o.sq[k], o.trace_s);
+            for j in 0..e.from_start.len() {
+                e.step_observer(e.from_start[j], k, u, z, u_prev);
+            }
+            e.feed_detector(k);
             e.steps += 1;
         }
         Ok(e.nominal_statistics())

@@ -2,8 +2,9 @@
 //!
 //! The threshold for a target per-trajectory false-alarm rate `α` is the empirical
 //! `(1 − α)`-quantile of the statistic over healthy trajectories: the largest windowed RMSE of
-//! each trajectory for the windowed detector, the whole-trajectory RMSE for the paper's
-//! end-of-trajectory criterion. Quantiles interpolate linearly between order statistics
+//! each trajectory for the windowed detector, the largest likelihood-ratio CUSUM for the
+//! likelihood-ratio detector, the whole-trajectory RMSE for the paper's end-of-trajectory
+//! criterion. Quantiles interpolate linearly between order statistics
 //! (Hyndman & Fan's type 7, the default of R and NumPy): with the sorted values
 //! `x_(0) ≤ … ≤ x_(n-1)` and `h = (n − 1) q`, `Q(q) = x_(⌊h⌋) + (h − ⌊h⌋)(x_(⌊h⌋+1) − x_(⌊h⌋))`.
 //! With this rule at most `⌈α (n − 1)⌉` of the calibration values lie strictly above the
@@ -13,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::bank::NominalStatistics;
-use crate::detect::DetectionConfig;
+use crate::detect::{DetectionConfig, DetectionStatistic};
 use crate::error::FilterError;
 
 /// Settings of the threshold calibration.
@@ -64,6 +65,10 @@ pub struct Calibration {
     pub threshold: f64,
     /// Threshold for the whole-trajectory RMSE ([`DetectionConfig::trajectory_threshold`]).
     pub trajectory_threshold: f64,
+    /// Threshold for the likelihood-ratio CUSUM (`None` when the bank has no fault observer
+    /// running from the first step).
+    #[serde(default)]
+    pub likelihood_threshold: Option<f64>,
     /// Mean healthy `‖y‖²` ([`DetectionConfig::baseline`]).
     pub baseline: f64,
     /// The false-alarm rate it was calibrated for.
@@ -73,11 +78,22 @@ pub struct Calibration {
 }
 
 impl Calibration {
-    /// Sets the windowed threshold and the baseline of `detection` (the trajectory threshold is
-    /// left as it is: enable it explicitly, each criterion adds up to `α` false alarms).
-    pub fn apply(&self, detection: &mut DetectionConfig) {
-        detection.threshold = Some(self.threshold);
+    /// Sets the threshold of `detection`'s statistic and the baseline (the trajectory threshold
+    /// is left as it is: enable it explicitly, each criterion adds up to `α` false alarms).
+    /// Fails when the statistic is the likelihood ratio and none was calibrated.
+    pub fn apply(&self, detection: &mut DetectionConfig) -> Result<(), FilterError> {
+        detection.threshold = Some(match detection.statistic {
+            DetectionStatistic::WindowRmse => self.threshold,
+            DetectionStatistic::LikelihoodRatio => self.likelihood_threshold.ok_or_else(|| {
+                FilterError::config(
+                    "detection.statistic",
+                    "no likelihood-ratio threshold was calibrated (the calibration bank had no \
+                     fault observer running from the first step)",
+                )
+            })?,
+        });
         detection.baseline = Some(self.baseline);
+        Ok(())
     }
 }
 
@@ -146,6 +162,11 @@ pub fn calibrate(
     let base: Vec<f64> = healthy.iter().map(|s| s.mean_squared_innovation).collect();
     let a = config.false_alarm_rate;
     let threshold = threshold_for_false_alarm_rate(&windows, a)? * config.safety_factor;
+    let cusums: Option<Vec<f64>> = healthy.iter().map(|s| s.max_likelihood_cusum).collect();
+    let likelihood_threshold = match cusums {
+        Some(c) => Some(threshold_for_false_alarm_rate(&c, a)? * config.safety_factor),
+        None => None,
+    };
     let trajectory_threshold = threshold_for_false_alarm_rate(&whole, a)? * config.safety_factor;
     if let Some((index, &value)) = base.iter().enumerate().find(|(_, v)| !v.is_finite()) {
         return Err(FilterError::InvalidValue {
@@ -157,6 +178,7 @@ pub fn calibrate(
     Ok(Calibration {
         threshold,
         trajectory_threshold,
+        likelihood_threshold,
         baseline: base.iter().sum::<f64>() / base.len() as f64,
         false_alarm_rate: a,
         trajectories: healthy.len(),

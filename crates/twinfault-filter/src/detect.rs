@@ -17,6 +17,20 @@
 //! A fault that starts while it is invisible (a joint that sticks while standing still) is dated
 //! from when its residual emerges: the estimate is then late, never much early.
 //!
+//! **Likelihood-ratio detection** (`statistic = "likelihood_ratio"`, for banks whose fault
+//! observers run from the first step: the augmented ones). The nominal observer's residual
+//! alone hides a stuck motor (its correction step follows the arm), and a healthy run whose
+//! logger pauses or whose movement starts late looks faulty for a few seconds, so the evidence
+//! is *comparative* and accumulated: for each fault observer `j`, with `ℓ` the innovation
+//! log-likelihoods, `r_j = clip(ℓ_j − ℓ_nominal, −a, a)` and a one-sided CUSUM
+//! `g_j = max(0, g_j + r_j − δ)` (`a` = `llr_clip`, `δ` = `llr_drift`). The alarm is the first
+//! step where `max_j g_j > threshold`; the onset estimate is the step after the winning
+//! observer's last `g_j = 0`. Clipping makes the statistic count steps rather than sum
+//! log-likelihoods, which model mismatch inflates by orders of magnitude (with `a` small it is a
+//! sign test: steps where the fault mode explains the data better minus steps where it explains
+//! it worse); the threshold is in the same units and is calibrated the same way, on healthy twin
+//! runs for a false-alarm rate.
+//!
 //! **End-of-trajectory criterion** (optional, the paper's own statistic): when the windowed
 //! detector did not fire but the nominal RMSE over the whole trajectory exceeds
 //! `trajectory_threshold`, the detection is placed at the last step and the same CUSUM runs with
@@ -26,12 +40,29 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::FilterError;
 
-/// Settings of the nominal observer's detector.
+/// The statistic that raises the alarm (see the module docs).
+///
+/// In TOML: `"window_rmse"` or `"likelihood_ratio"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DetectionStatistic {
+    /// The nominal observer's windowed residual RMSE (the paper's residual test).
+    #[default]
+    WindowRmse,
+    /// The largest clipped log-likelihood-ratio CUSUM of a fault observer against the nominal
+    /// one; needs fault observers that run from the first step (augmented modes).
+    LikelihoodRatio,
+}
+
+/// Settings of the bank's detector.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DetectionConfig {
-    /// Alarm level for the windowed residual RMSE; `None` disables detection — calibrate it on
-    /// healthy twin trajectories with [`calibrate`](crate::calibrate()) (default: absent).
+    /// The statistic compared with `threshold` (default: `"window_rmse"`).
+    pub statistic: DetectionStatistic,
+    /// Alarm level of `statistic` (an RMSE for the windowed residual, a CUSUM value for the
+    /// likelihood ratio); `None` disables detection — calibrate it on healthy twin trajectories
+    /// with [`calibrate`](crate::calibrate()) (default: absent).
     pub threshold: Option<f64>,
     /// Window length `W` in steps (default: `25`).
     pub window: usize,
@@ -46,6 +77,11 @@ pub struct DetectionConfig {
     /// Also declare a fault at the end of a trajectory whose whole-trajectory nominal RMSE (the
     /// paper's statistic) exceeds this, when the windowed detector did not fire (default: absent).
     pub trajectory_threshold: Option<f64>,
+    /// Clip `a` of the per-step log-likelihood ratios of the likelihood-ratio statistic, > 0
+    /// (default: `0.1`).
+    pub llr_clip: f64,
+    /// Drift `δ` subtracted from each clipped ratio, in `[0, llr_clip)` (default: `0.0`).
+    pub llr_drift: f64,
 }
 
 impl Default for DetectionConfig {
@@ -57,6 +93,9 @@ impl Default for DetectionConfig {
             baseline: None,
             cusum_reference: 0.5,
             trajectory_threshold: None,
+            statistic: DetectionStatistic::WindowRmse,
+            llr_clip: 0.1,
+            llr_drift: 0.0,
         }
     }
 }
@@ -94,6 +133,20 @@ impl DetectionConfig {
                 format!("must be in (0, 1], got {r}"),
             ));
         }
+        let a = self.llr_clip;
+        if !(a.is_finite() && a > 0.0) {
+            return Err(FilterError::config(
+                "llr_clip",
+                format!("must be finite and > 0, got {a}"),
+            ));
+        }
+        let d = self.llr_drift;
+        if !(d >= 0.0 && d < a) {
+            return Err(FilterError::config(
+                "llr_drift",
+                format!("must be in [0, llr_clip = {a}), got {d}"),
+            ));
+        }
         Ok(())
     }
 }
@@ -105,13 +158,14 @@ pub struct Detection {
     pub step: usize,
     /// Estimated first faulty step (≤ `step`).
     pub onset_estimate: usize,
-    /// The statistic that crossed the level (windowed RMSE, or trajectory RMSE at the end).
+    /// The statistic that crossed the level (windowed RMSE, likelihood-ratio CUSUM, or
+    /// trajectory RMSE at the end).
     pub statistic: f64,
-    /// The healthy level `μ₀` the onset estimate used.
+    /// The healthy level `μ₀` the onset estimate used (the drift `δ` for the likelihood ratio).
     pub baseline: f64,
 }
 
-/// The streaming detector of the nominal observer (see the module docs for the rule).
+/// The streaming detector of the bank (see the module docs for the rules).
 #[derive(Debug, Clone)]
 pub struct ResidualDetector {
     cfg: DetectionConfig,
@@ -119,6 +173,10 @@ pub struct ResidualDetector {
     tr_s: Vec<f64>,
     window_rmse: Option<f64>,
     max_window_rmse: Option<f64>,
+    /// Per fault observer, its likelihood-ratio CUSUM and the last step it was 0 (`None`: not
+    /// since the warm-up).
+    llr: Vec<(f64, Option<usize>)>,
+    max_llr: Option<f64>,
     detection: Option<Detection>,
 }
 
@@ -132,6 +190,8 @@ impl ResidualDetector {
             tr_s: Vec::new(),
             window_rmse: None,
             max_window_rmse: None,
+            llr: Vec::new(),
+            max_llr: None,
             detection: None,
         })
     }
@@ -142,6 +202,8 @@ impl ResidualDetector {
         self.tr_s.clear();
         self.window_rmse = None;
         self.max_window_rmse = None;
+        self.llr.clear();
+        self.max_llr = None;
         self.detection = None;
     }
 
@@ -160,6 +222,7 @@ impl ResidualDetector {
         self.window_rmse = Some(rmse);
         self.max_window_rmse = Some(self.max_window_rmse.map_or(rmse, |m| m.max(rmse)));
         if self.detection.is_none()
+            && self.cfg.statistic == DetectionStatistic::WindowRmse
             && let Some(t) = self.cfg.threshold
             && (rmse > t || rmse.is_nan())
         {
@@ -169,6 +232,51 @@ impl ResidualDetector {
                 onset_estimate: onset,
                 statistic: rmse,
                 baseline,
+            };
+            self.detection = Some(det);
+            return Some(det);
+        }
+        None
+    }
+
+    /// Consumes the fault observers' log-likelihood ratios `ℓ_j − ℓ_nominal` of the step last
+    /// [`push`](Self::push)ed, always in the same order (call it after `push`, every step).
+    /// Returns the detection at the step where it happens when the statistic is the likelihood
+    /// ratio. A ratio of `+inf` (the nominal observer failed) counts as `+a`, `-inf` as `-a`,
+    /// NaN (both failed) as no evidence.
+    pub fn push_likelihood_ratios(&mut self, ratios: &[f64]) -> Option<Detection> {
+        let k = self.e.len().checked_sub(1)?;
+        if self.llr.len() != ratios.len() {
+            self.llr = vec![(0.0, None); ratios.len()];
+        }
+        if k < self.cfg.warmup {
+            return None;
+        }
+        let (a, drift) = (self.cfg.llr_clip, self.cfg.llr_drift);
+        let mut best: Option<(usize, f64)> = None;
+        for (j, (&r, (g, last_zero))) in ratios.iter().zip(&mut self.llr).enumerate() {
+            let r = if r.is_nan() { 0.0 } else { r.clamp(-a, a) };
+            *g = (*g + r - drift).max(0.0);
+            if *g == 0.0 {
+                *last_zero = Some(k);
+            }
+            if best.is_none_or(|(_, b)| *g > b) {
+                best = Some((j, *g));
+            }
+        }
+        let (j, g) = best?;
+        self.max_llr = Some(self.max_llr.map_or(g, |m| m.max(g)));
+        if self.detection.is_none()
+            && self.cfg.statistic == DetectionStatistic::LikelihoodRatio
+            && let Some(t) = self.cfg.threshold
+            && g > t
+        {
+            let onset = self.llr[j].1.map_or(self.cfg.warmup, |z| z + 1).min(k);
+            let det = Detection {
+                step: k,
+                onset_estimate: onset,
+                statistic: g,
+                baseline: drift,
             };
             self.detection = Some(det);
             return Some(det);
@@ -238,9 +346,18 @@ impl ResidualDetector {
     pub fn window_rmse(&self) -> Option<f64> {
         self.window_rmse
     }
-    /// The largest windowed RMSE so far (the statistic the threshold is calibrated on).
+    /// The largest windowed RMSE so far (what the window threshold is calibrated on).
     pub fn max_window_rmse(&self) -> Option<f64> {
         self.max_window_rmse
+    }
+    /// The current likelihood-ratio CUSUM of each fault observer (empty before the first ratios).
+    pub fn likelihood_cusums(&self) -> impl Iterator<Item = f64> + '_ {
+        self.llr.iter().map(|&(g, _)| g)
+    }
+    /// The largest likelihood-ratio CUSUM so far over the fault observers (what the
+    /// likelihood-ratio threshold is calibrated on; `None` without ratios after the warm-up).
+    pub fn max_likelihood_cusum(&self) -> Option<f64> {
+        self.max_llr
     }
     /// The detection, if one happened.
     pub fn detection(&self) -> Option<Detection> {
@@ -344,6 +461,66 @@ mod tests {
         let d = det.push(400.0, 1.0).unwrap();
         assert_eq!(d.step, 6);
         assert!((d.statistic - (429.0f64 / 4.0).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn likelihood_ratio_cusum_counts_clipped_evidence_and_dates_the_excursion() {
+        let cfg = DetectionConfig {
+            statistic: DetectionStatistic::LikelihoodRatio,
+            threshold: Some(2.05),
+            llr_clip: 0.1,
+            ..DetectionConfig::default()
+        };
+        let mut det = ResidualDetector::new(&cfg).unwrap();
+        // Observer 0 is always far worse (−1e6 counts as −0.1); observer 1 alternates ±1e3
+        // (±0.1, no drift) until step 100, then is better by a huge margin, which counts as only
+        // +0.1 per step: the CUSUM passes 2.05 at the 21st step (120), and its last zero before
+        // that is step 99 (the step before the excursion started).
+        let mut found = None;
+        for k in 0..200usize {
+            let r1 = match k {
+                ..100 if k % 2 == 0 => 1e3,
+                ..100 => -1e3,
+                _ => f64::INFINITY,
+            };
+            det.push(1.0, 1.0);
+            if let Some(d) = det.push_likelihood_ratios(&[-1e6, r1]) {
+                assert!(found.is_none());
+                found = Some(d);
+            }
+        }
+        let d = found.expect("the excursion must be detected");
+        assert_eq!((d.step, d.onset_estimate), (120, 100));
+        assert!(
+            (d.statistic - 2.1).abs() < 1e-9 && d.baseline == 0.0,
+            "{d:?}"
+        );
+        // The healthy phase's CUSUM never exceeded one clipped step.
+        let mut healthy = ResidualDetector::new(&cfg).unwrap();
+        for k in 0..100usize {
+            healthy.push(1.0, 1.0);
+            let r = if k % 2 == 0 { 1e3 } else { -1e3 };
+            assert!(healthy.push_likelihood_ratios(&[-1e6, r]).is_none());
+        }
+        assert!((healthy.max_likelihood_cusum().unwrap() - 0.1).abs() < 1e-12);
+        // With the window statistic configured, the ratios are tracked but never alarm.
+        let mut window = ResidualDetector::new(&DetectionConfig {
+            statistic: DetectionStatistic::WindowRmse,
+            ..cfg.clone()
+        })
+        .unwrap();
+        for _ in 0..50 {
+            window.push(1.0, 1.0);
+            assert!(window.push_likelihood_ratios(&[f64::INFINITY]).is_none());
+        }
+        assert!((window.max_likelihood_cusum().unwrap() - 5.0).abs() < 1e-9);
+        let bad = DetectionConfig {
+            llr_drift: 0.1,
+            ..cfg
+        };
+        assert!(
+            matches!(bad.check(), Err(FilterError::InvalidConfig { field, .. }) if field == "llr_drift")
+        );
     }
 
     #[test]

@@ -9,8 +9,10 @@
 //!   differences ([`jacobian`]), Joseph-form covariance update, Cholesky gain, allocation-free
 //!   steps.
 //! - [`ObserverBank`]: nominal, [`Mode::Stuck`] and [`Mode::StuckAugmented`] observers over a
-//!   trajectory, windowed detection with a CUSUM onset estimate ([`detect`]), RMSE decision,
-//!   MMAE mode probabilities ([`mmae`]); [`OnlineBank`] does the same sample by sample.
+//!   trajectory, detection ([`detect`]: the nominal observer's windowed residual with a CUSUM
+//!   onset estimate, or, with augmented observers, a clipped likelihood-ratio CUSUM of the fault
+//!   observers against the nominal one), RMSE decision, MMAE mode probabilities ([`mmae`]);
+//!   [`OnlineBank`] does the same sample by sample.
 //! - [`calibrate()`]: thresholds for a target false-alarm rate from healthy trajectories.
 //!
 //! ```
@@ -96,7 +98,7 @@ pub use bank::{
 pub use calibrate::{
     Calibration, CalibrationConfig, calibrate, empirical_quantile, threshold_for_false_alarm_rate,
 };
-pub use detect::{Detection, DetectionConfig, ResidualDetector};
+pub use detect::{Detection, DetectionConfig, DetectionStatistic, ResidualDetector};
 pub use ekf::{Covariance, Ekf, EkfConfig, EkfCore, NoiseMatrices, StepStats};
 pub use error::FilterError;
 pub use jacobian::{DifferenceScheme, JacobianConfig};

@@ -10,9 +10,9 @@ use common::{ServoArm, randn, rng};
 use nalgebra::DMatrix;
 use rand::RngExt;
 use twinfault_filter::{
-    BankConfig, Calibration, CalibrationConfig, Covariance, DecisionRule, Diagnosis, DynamicsModel,
-    Ekf, EkfConfig, Event, HoldValue, JacobianConfig, Mode, ObserverBank, OnlineBank,
-    TransitionRequest, calibrate,
+    BankConfig, Calibration, CalibrationConfig, Covariance, DecisionRule, DetectionStatistic,
+    Diagnosis, DynamicsModel, Ekf, EkfConfig, Event, FilterError, HoldValue, JacobianConfig, Mode,
+    ObserverBank, OnlineBank, TransitionRequest, calibrate,
 };
 
 const STEPS: usize = 300;
@@ -132,19 +132,24 @@ struct Fixture {
     test: Vec<Trajectory>,
 }
 
-/// 200 healthy calibration trajectories (seeds 10_000…), 4 × 25 test trajectories (seeds 1…).
+/// `cfg`'s detector calibrated at 1 % false alarms on 200 healthy trajectories (seeds 10_000…).
+fn calibrate_on_healthy(cfg: &BankConfig) -> Calibration {
+    let mut bank = ObserverBank::new(ServoArm::new(true), cfg).unwrap();
+    let healthy: Vec<_> = (0..200)
+        .map(|i| {
+            let t = simulate(10_000 + i, None);
+            bank.nominal_statistics(&t.x0, &t.u, &t.z).unwrap()
+        })
+        .collect();
+    calibrate(&healthy, &CalibrationConfig::default()).unwrap()
+}
+
+/// The standard bank's calibration, 4 × 25 test trajectories (seeds 1…).
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let cfg = base_config(BankConfig::standard_modes(3), estimate_hold());
-        let mut bank = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
-        let healthy: Vec<_> = (0..200)
-            .map(|i| {
-                let t = simulate(10_000 + i, None);
-                bank.nominal_statistics(&t.x0, &t.u, &t.z).unwrap()
-            })
-            .collect();
-        let calibration = calibrate(&healthy, &CalibrationConfig::default()).unwrap();
+        let calibration = calibrate_on_healthy(&cfg);
         let mut test = Vec::new();
         for class in 0..4 {
             for i in 0..PER_CLASS {
@@ -157,7 +162,7 @@ fn fixture() -> &'static Fixture {
 }
 
 fn calibrated(mut cfg: BankConfig) -> BankConfig {
-    fixture().calibration.apply(&mut cfg.detection);
+    fixture().calibration.apply(&mut cfg.detection).unwrap();
     cfg
 }
 
@@ -541,6 +546,84 @@ fn end_of_trajectory_criterion_alone() {
         assert_eq!(&online.finish().unwrap(), b);
         assert_eq!(online.events().len(), usize::from(b.detected) * 2);
     }
+}
+
+#[test]
+fn likelihood_ratio_detector_alarms_after_the_onset_and_dates_it() {
+    // The augmented bank's comparative detector: calibrated on the same 200 healthy runs at 1 %
+    // false alarms, it must raise at most 3 false alarms (healthy test runs, or faulty ones
+    // before their onset), detect every fault that is visible early and date its onset within
+    // 10 steps of the truth; online == batch.
+    let mut cfg = base_config(BankConfig::augmented_modes(3), estimate_hold());
+    cfg.detection.statistic = DetectionStatistic::LikelihoodRatio;
+    let cal = calibrate_on_healthy(&cfg);
+    let level = cal
+        .likelihood_threshold
+        .expect("augmented observers run from step 0");
+    cal.apply(&mut cfg.detection).unwrap();
+    assert_eq!(cfg.detection.threshold, Some(level));
+    println!(
+        "likelihood-ratio threshold {level:.2} (clip {})",
+        cfg.detection.llr_clip
+    );
+    let mut bank = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
+    let mut online = OnlineBank::new(ServoArm::new(true), &cfg).unwrap();
+    let (mut false_alarms, mut early_alarms, mut missed_visible) = (0, 0, 0);
+    let (mut errors, mut delays) = (Vec::new(), Vec::new());
+    for t in &fixture().test {
+        let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        online.start(&t.x0).unwrap();
+        for (u, z) in t.u.iter().zip(&t.z) {
+            online.push(u, z).unwrap();
+        }
+        assert_eq!(online.finish().unwrap(), d);
+        match (t.stuck, d.detection_step) {
+            (None, Some(_)) => false_alarms += 1,
+            (None, None) => {}
+            // An alarm before the onset is a false alarm too.
+            (Some(_), Some(step)) if step < ONSET => early_alarms += 1,
+            (Some(_), Some(step)) => {
+                let onset = d.onset_estimate.unwrap();
+                assert!(onset <= step);
+                if t.early_signal >= VISIBLE {
+                    errors.push(onset as i64 - ONSET as i64);
+                    delays.push(step - ONSET);
+                }
+            }
+            (Some(_), None) => missed_visible += usize::from(t.early_signal >= VISIBLE),
+        }
+    }
+    errors.sort();
+    delays.sort();
+    println!(
+        "likelihood ratio: {false_alarms}/{PER_CLASS} healthy alarmed, {early_alarms} faulty \
+         ones before the onset, {missed_visible} visible faults missed; onset errors {errors:?}; \
+         delays median {:?}",
+        delays.get(delays.len() / 2)
+    );
+    // 1 % per run over 25 healthy runs and the 75 faulty runs' first 50 of 300 steps.
+    assert!(
+        false_alarms + early_alarms <= 3,
+        "{false_alarms} + {early_alarms} false alarms"
+    );
+    assert_eq!(missed_visible, 0);
+    assert!(errors.len() >= 3 * PER_CLASS * 4 / 5);
+    assert!(errors.iter().all(|e| (-10..=10).contains(e)), "{errors:?}");
+    // The bank without augmented observers cannot use it.
+    let mut standard = base_config(BankConfig::standard_modes(3), estimate_hold());
+    standard.detection.statistic = DetectionStatistic::LikelihoodRatio;
+    match ObserverBank::new(ServoArm::new(true), &standard) {
+        Err(FilterError::InvalidConfig { field, .. }) => assert_eq!(field, "detection.statistic"),
+        Err(e) => panic!("wrong error {e}"),
+        Ok(_) => panic!("a likelihood-ratio detector needs fault observers from step 0"),
+    }
+    assert!(fixture().calibration.likelihood_threshold.is_none());
+    assert!(
+        fixture()
+            .calibration
+            .apply(&mut standard.detection)
+            .is_err()
+    );
 }
 
 /// [`ServoArm`] with a batched transition (one by one inside), counting the batches.

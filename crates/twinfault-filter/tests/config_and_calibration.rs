@@ -5,9 +5,9 @@ mod common;
 
 use common::{ServoArm, randn, rng};
 use twinfault_filter::{
-    BankConfig, CalibrationConfig, Covariance, DetectionConfig, EkfConfig, FilterError, HoldValue,
-    Mode, NominalStatistics, ObserverBank, OnlineBank, calibrate, empirical_quantile,
-    threshold_for_false_alarm_rate,
+    BankConfig, CalibrationConfig, Covariance, DetectionConfig, DetectionStatistic, EkfConfig,
+    FilterError, HoldValue, Mode, NominalStatistics, ObserverBank, OnlineBank, calibrate,
+    empirical_quantile, threshold_for_false_alarm_rate,
 };
 
 fn dims() -> twinfault_filter::ModelDims {
@@ -311,6 +311,7 @@ fn calibrate_combines_the_statistics() {
     let stats: Vec<NominalStatistics> = (0..101)
         .map(|i| NominalStatistics {
             max_window_rmse: Some(1.0 + i as f64 / 100.0),
+            max_likelihood_cusum: Some(10.0 + i as f64),
             trajectory_rmse: 0.5 + i as f64 / 1000.0,
             mean_squared_innovation: 0.2,
         })
@@ -329,11 +330,26 @@ fn calibrate_combines_the_statistics() {
     assert!((c.baseline - 0.2).abs() < 1e-15);
     assert_eq!(c.trajectories, 101);
     let mut det = DetectionConfig::default();
-    c.apply(&mut det);
+    c.apply(&mut det).unwrap();
     assert_eq!(
         (det.threshold, det.baseline),
         (Some(c.threshold), Some(c.baseline))
     );
+    // The likelihood-ratio level: the 0.95 quantile of 10..=110 is 105.
+    let level = c.likelihood_threshold.unwrap();
+    assert!((level - 105.0 * 1.1).abs() < 1e-9, "{level}");
+    det.statistic = DetectionStatistic::LikelihoodRatio;
+    c.apply(&mut det).unwrap();
+    assert_eq!(det.threshold, Some(level));
+    // One trajectory without the statistic: no likelihood-ratio level, and applying it fails.
+    let mut partial = stats.clone();
+    partial[3].max_likelihood_cusum = None;
+    let c = calibrate(&partial, &CalibrationConfig::default()).unwrap();
+    assert_eq!(c.likelihood_threshold, None);
+    assert!(matches!(
+        c.apply(&mut det),
+        Err(FilterError::InvalidConfig { field, .. }) if field == "detection.statistic"
+    ));
     let mut short = stats.clone();
     short[7].max_window_rmse = None;
     assert!(matches!(
