@@ -159,6 +159,10 @@ pub struct BankSection {
     pub calibration: CalibrationConfig,
     /// Also evaluate the augmented variant (stuck angle as a filter state) (default: `true`).
     pub augmented: bool,
+    /// The augmented bank's detection statistic: its fault observers run from the first step,
+    /// so it can compare their likelihoods with the nominal one's (default:
+    /// `"likelihood_ratio"`; `"window_rmse"` is the nominal residual test of the standard bank).
+    pub augmented_detection: twinfault_filter::DetectionStatistic,
     /// Set `Q` from the surrogate's one-step error variance on the healthy calibration runs and
     /// `R` from the twin's sensor noise, instead of `filter.ekf` (default: `true`).
     pub estimate_noise: bool,
@@ -201,6 +205,7 @@ impl Default for BankSection {
             filter: BankConfig::default(),
             calibration: CalibrationConfig::default(),
             augmented: true,
+            augmented_detection: twinfault_filter::DetectionStatistic::LikelihoodRatio,
             estimate_noise: true,
             q_scale: 1.0,
             r_scale: 1.0,

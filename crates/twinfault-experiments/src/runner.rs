@@ -550,7 +550,7 @@ where
             .collect();
         cfg.ekf.process_noise = diagonal(&scaled, 1e-14);
         let cal = calibrate_bank(model, input, &cfg, calibration, m, healthy)?;
-        cal.apply(&mut cfg.detection);
+        cal.apply(&mut cfg.detection)?;
         for (&trim, &always_onset) in trims
             .iter()
             .flat_map(|t| onsets.iter().map(move |o| (t, o)))
@@ -726,6 +726,7 @@ fn calibrate_all(
     let (augmented, augmented_calibration) = if section.augmented {
         let mut aug = base.clone();
         aug.modes = bank_modes(m, true, offsets);
+        aug.detection.statistic = section.augmented_detection;
         let (cfg, cal) = select_bank(
             method::MEKF_SURROGATE_AUGMENTED,
             &model,
