@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use serde_json::Value;
+use twinfault_experiments::diagnose::BankChoice;
 use twinfault_experiments::{ExperimentConfig, RunOptions};
 
 fn png_size(path: &Path) -> (u32, u32) {
@@ -159,15 +160,33 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         })
         .unwrap()
         .join("dataset");
-    let (observers, rows) =
-        twinfault_experiments::diagnose::diagnose(&summary.models, &cache_ds).unwrap();
-    assert_eq!(observers.len(), 5);
-    assert_eq!(rows.len(), 50);
-    let csv = twinfault_experiments::diagnose::diagnosis_csv(&observers, &rows);
-    assert!(
-        csv.lines()
-            .next()
-            .unwrap()
-            .starts_with("trajectory,true_label,predicted_label,rmse_mm_healthy")
-    );
+    // Either bank gives the labels the evaluation predicted on the same real runs.
+    let predictions = std::fs::read_to_string(summary.results.join("predictions.csv")).unwrap();
+    for (choice, method) in [
+        (BankChoice::Standard, "mekf_surrogate"),
+        (BankChoice::Augmented, "mekf_surrogate_augmented"),
+    ] {
+        let (observers, rows) =
+            twinfault_experiments::diagnose::diagnose(&summary.models, &cache_ds, choice).unwrap();
+        assert_eq!(observers.len(), 5);
+        assert_eq!(rows.len(), 50);
+        let csv = twinfault_experiments::diagnose::diagnosis_csv(&observers, &rows);
+        assert!(
+            csv.lines()
+                .next()
+                .unwrap()
+                .starts_with("trajectory,true_label,predicted_label,rmse_mm_healthy")
+        );
+        let evaluated: Vec<(u32, &str)> = predictions
+            .lines()
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|f| f[0] == "real_2024_10_03" && f[1] == method)
+            .map(|f| (f[2].parse().unwrap(), f[4]))
+            .collect();
+        let diagnosed: Vec<(u32, &str)> = rows
+            .iter()
+            .map(|r| (r.trajectory, r.predicted_label.as_str()))
+            .collect();
+        assert_eq!(diagnosed, evaluated, "{method}");
+    }
 }

@@ -29,12 +29,39 @@ pub struct DiagnosisRow {
     pub probabilities: Vec<f64>,
 }
 
-/// The diagnosis of every trajectory, and the observer names.
+/// Which of the trained surrogate banks diagnoses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BankChoice {
+    /// The paper's bank: stuck observers holding the motor from the onset estimate, the
+    /// nominal observer's windowed residual detecting (`bank.json` `standard`).
+    #[default]
+    Standard,
+    /// The stuck observers estimate the stuck angle as a filter state; detection by their
+    /// likelihood ratio against the nominal observer (`bank.json` `augmented`).
+    Augmented,
+}
+
+/// The diagnosis of every trajectory by `choice`'s bank, and the observer names.
 pub fn diagnose(
     models: &Path,
     dataset: &Path,
+    choice: BankChoice,
 ) -> Result<(Vec<String>, Vec<DiagnosisRow>), ExperimentError> {
-    let bank: BankModels = crate::results::read_json(&models.join(BANK_FILE))?;
+    let bank_file = models.join(BANK_FILE);
+    let bank: BankModels = crate::results::read_json(&bank_file)?;
+    let config = match choice {
+        BankChoice::Standard => &bank.standard,
+        BankChoice::Augmented => {
+            bank.augmented
+                .as_ref()
+                .ok_or_else(|| ExperimentError::Format {
+                    path: bank_file.clone(),
+                    problem:
+                        "has no `augmented` bank (its experiment ran with `bank.augmented = false`)"
+                            .to_string(),
+                })?
+        }
+    };
     let surrogate = Surrogate::load(&models.join(SURROGATE_DIR))?;
     let data = Dataset::read(dataset)?;
     let m = bank.diagnosed;
@@ -52,7 +79,7 @@ pub fn diagnose(
     let verdicts = run_bank(
         &model,
         &SurrogateInput { diagnosed: m },
-        &bank.standard,
+        config,
         m,
         &refs,
         &|| {},
@@ -63,8 +90,7 @@ pub fn diagnose(
             .cloned()
             .unwrap_or_else(|| format!("label_{id}"))
     };
-    let observers: Vec<String> = bank
-        .standard
+    let observers: Vec<String> = config
         .modes
         .iter()
         .map(|&mode| name(mode_label(mode, m)))

@@ -4,9 +4,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 use twinfault_data::{Dataset, GlitchPolicy, RecordingLayout, Summary, import_armpi};
 use twinfault_experiments::cache::StageOutcome;
+use twinfault_experiments::diagnose::BankChoice;
 use twinfault_experiments::{ExperimentConfig, RunOptions, Stage};
 use twinfault_robot::{ChainSpec, RobotModel};
 
@@ -18,6 +19,13 @@ use twinfault_robot::{ChainSpec, RobotModel};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// `diagnose --bank`.
+#[derive(Clone, Copy, ValueEnum)]
+enum BankArg {
+    Standard,
+    Augmented,
 }
 
 #[derive(Subcommand)]
@@ -89,6 +97,10 @@ enum Command {
         /// Write the table to this CSV file instead of the terminal.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// The bank: `standard` (the paper's: stuck observers from an onset estimate) or
+        /// `augmented` (stuck angle as a filter state, likelihood-ratio detection).
+        #[arg(long, value_enum, default_value_t = BankArg::Standard)]
+        bank: BankArg,
     },
     /// Replay the healthy real runs' commands in the twin and measure the sim-to-real gap.
     Fidelity {
@@ -178,8 +190,14 @@ fn real_main() -> Result<()> {
             models,
             dataset,
             out,
+            bank,
         } => {
-            let (observers, rows) = twinfault_experiments::diagnose::diagnose(&models, &dataset)?;
+            let choice = match bank {
+                BankArg::Standard => BankChoice::Standard,
+                BankArg::Augmented => BankChoice::Augmented,
+            };
+            let (observers, rows) =
+                twinfault_experiments::diagnose::diagnose(&models, &dataset, choice)?;
             let csv = twinfault_experiments::diagnose::diagnosis_csv(&observers, &rows);
             match out {
                 Some(path) => {
