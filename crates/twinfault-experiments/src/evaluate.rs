@@ -6,12 +6,12 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
-    BankConfig, Calibration, CalibrationConfig, Covariance, Diagnosis, DynamicsModel, Event,
-    HoldValue, Mode, ObserverBank, OnlineBank, calibrate,
+    BankConfig, Calibration, CalibrationConfig, Covariance, DetectionStatistic, Diagnosis,
+    DynamicsModel, Event, HoldValue, Mode, ObserverBank, OnlineBank, calibrate,
 };
 
 use crate::error::ExperimentError;
-use crate::results::{MethodMetrics, ObserverTrace, Prediction};
+use crate::results::{DetectionTrace, MethodMetrics, ObserverTrace, Prediction};
 
 /// The label a bank mode stands for: nominal → healthy, motor k stuck → label k, motor k offset
 /// → motor k steady-state error.
@@ -227,9 +227,7 @@ pub fn bank_predictions(
     let mut rows = Vec::new();
     for (tr, v) in trajectories.iter().zip(verdicts) {
         let d = &v.diagnosis;
-        let predicted = d
-            .predicted_mode()
-            .map_or(0, |mode| mode_label(mode, diagnosed));
+        let predicted = predicted_label(d, diagnosed);
         let t = labels.iter().position(|&l| l == tr.label);
         let p = labels.iter().position(|&l| l == predicted);
         if let (Some(t), Some(p)) = (t, p) {
@@ -447,6 +445,58 @@ pub fn onset_stats(rows: &[Prediction]) -> OnsetStats {
     }
 }
 
+/// The label a diagnosis predicts.
+fn predicted_label(d: &Diagnosis, diagnosed: usize) -> u8 {
+    d.predicted_mode()
+        .map_or(0, |mode| mode_label(mode, diagnosed))
+}
+
+/// The likelihood-ratio CUSUMs of one diagnosis with traces on, for the figures; `None` without
+/// traces or fault observers running from the first step, or when the detector is not the
+/// likelihood ratio.
+pub fn detection_trace(
+    set: &str,
+    method: &str,
+    tr: &Trajectory,
+    verdict: &BankVerdict,
+    config: &BankConfig,
+    diagnosed: usize,
+    label_names: &dyn Fn(u8) -> String,
+) -> Option<DetectionTrace> {
+    let det = &config.detection;
+    let threshold = det
+        .threshold
+        .filter(|_| det.statistic == DetectionStatistic::LikelihoodRatio)?;
+    let d = &verdict.diagnosis;
+    let trace = d.trace.as_ref()?;
+    let (observers, cusums): (Vec<String>, Vec<Vec<f64>>) = d
+        .modes
+        .iter()
+        .zip(&trace.likelihood_cusums)
+        .filter(|(_, c)| !c.is_empty())
+        .map(|(&m, c)| (label_names(mode_label(m, diagnosed)), c.clone()))
+        .unzip();
+    if observers.is_empty() {
+        return None;
+    }
+    // Steps of the diagnosis are steps 1.. of the trajectory.
+    let time = |step: usize| tr.t.get(step + 1).copied();
+    Some(DetectionTrace {
+        set: set.to_string(),
+        method: method.to_string(),
+        trajectory: tr.id,
+        true_label: label_names(tr.label),
+        predicted_label: label_names(predicted_label(d, diagnosed)),
+        t: tr.t[1..].to_vec(),
+        observers,
+        cusums,
+        threshold,
+        detection_s: d.detection_step.and_then(time),
+        onset_estimate_s: d.onset_estimate.and_then(time),
+        true_onset_s: tr.fault_onset_s,
+    })
+}
+
 /// The per-observer estimates of one diagnosis with traces on, for the figures.
 pub fn observer_trace(
     set: &str,
@@ -478,10 +528,7 @@ pub fn observer_trace(
         set: set.to_string(),
         trajectory: tr.id,
         true_label: label_names(tr.label),
-        predicted_label: label_names(
-            d.predicted_mode()
-                .map_or(0, |mode| mode_label(mode, diagnosed)),
-        ),
+        predicted_label: label_names(predicted_label(d, diagnosed)),
         t: tr.t[1..].to_vec(),
         observed: tr.xyz[1..].to_vec(),
         observers,

@@ -201,6 +201,36 @@ pub struct ObserverTrace {
     pub rmse: Vec<f64>,
 }
 
+/// The likelihood-ratio detector of a bank on one trajectory: each fault observer's CUSUM
+/// against the nominal observer over time, and its alarm level.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionTrace {
+    /// Test set.
+    pub set: String,
+    /// The bank (method name).
+    pub method: String,
+    /// Trajectory id.
+    pub trajectory: u32,
+    /// True label name.
+    pub true_label: String,
+    /// Predicted label name.
+    pub predicted_label: String,
+    /// Time (s).
+    pub t: Vec<f64>,
+    /// The fault observers (label names of their modes).
+    pub observers: Vec<String>,
+    /// Per fault observer, its CUSUM at every step.
+    pub cusums: Vec<Vec<f64>>,
+    /// Alarm level.
+    pub threshold: f64,
+    /// Alarm time (s).
+    pub detection_s: Option<f64>,
+    /// Onset estimate (s).
+    pub onset_estimate_s: Option<f64>,
+    /// True onset (s), for faulty runs.
+    pub true_onset_s: Option<f64>,
+}
+
 /// Free run of the surrogate against the truth on one trajectory (the paper's Fig. 3 style).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FreeRunTrace {
@@ -228,6 +258,9 @@ pub struct Traces {
     /// For a sweep: (xyz noise std in m, set, method, accuracy, correct, n).
     #[serde(default)]
     pub sweep: Vec<SweepPoint>,
+    /// Likelihood-ratio detector traces on selected trajectories.
+    #[serde(default)]
+    pub detections: Vec<DetectionTrace>,
 }
 
 /// One point of a noise sweep.

@@ -21,9 +21,9 @@ use crate::config::Experiment;
 use crate::datasets::{generate, import_real, real_conditions, real_set_name, split};
 use crate::error::ExperimentError;
 use crate::evaluate::{
-    PhysicsInput, SurrogateInput, bank_modes, bank_predictions, calibrate_bank, diagonal,
-    metrics_from_pairs, mode_label, observer_trace, one_step_error_variance, online_stats,
-    onset_stats, run_bank, surrogate_hold_values,
+    PhysicsInput, SurrogateInput, bank_modes, bank_predictions, calibrate_bank, detection_trace,
+    diagonal, metrics_from_pairs, mode_label, observer_trace, one_step_error_variance,
+    online_stats, onset_stats, run_bank, surrogate_hold_values,
 };
 use crate::fidelity::fidelity;
 use crate::models::{PhysicsModel, SurrogateModel};
@@ -1039,16 +1039,23 @@ pub(crate) fn evaluate_all(
                 trajectories: trajectories.len(),
             });
             predictions.extend(rows);
-            if name == method::MEKF_SURROGATE && set.starts_with("real") && !set.ends_with("_group")
-            {
-                traces.observers.extend(figure_traces(
-                    exp,
-                    set,
-                    trajectories,
-                    &cfg,
-                    &surrogate,
-                    &names,
-                )?);
+            // Figures: the standard bank's observers on the real runs, the augmented bank's
+            // detector on the real and the twin test runs (drop policy only).
+            let observers_here = name == method::MEKF_SURROGATE && set.starts_with("real");
+            let detector_here = name == method::MEKF_SURROGATE_AUGMENTED;
+            if (observers_here || detector_here) && !set.ends_with("_group") {
+                for (tr, v) in traced_verdicts(exp, trajectories, &cfg, &surrogate)? {
+                    if observers_here {
+                        traces
+                            .observers
+                            .extend(observer_trace(set, tr, &v, m, &names));
+                    }
+                    if detector_here {
+                        traces
+                            .detections
+                            .extend(detection_trace(set, name, tr, &v, &cfg, m, &names));
+                    }
+                }
             }
         }
         if let (Some(cfg), true) = (&prepared.bank.physics, c.physics_bank.enabled) {
@@ -1347,32 +1354,28 @@ fn free_run_trace(
     }
 }
 
-/// Traces of the standard bank on the first healthy and the first motor-1-stuck run of a set.
-fn figure_traces(
+/// A bank's verdicts with traces on the first healthy and the first motor-1-stuck run of a set.
+fn traced_verdicts<'a>(
     exp: &Experiment,
-    set: &str,
-    trajectories: &[&Trajectory],
+    trajectories: &[&'a Trajectory],
     cfg: &BankConfig,
     surrogate: &SurrogateModel,
-    names: &dyn Fn(u8) -> String,
-) -> Result<Vec<crate::results::ObserverTrace>, ExperimentError> {
+) -> Result<Vec<(&'a Trajectory, crate::evaluate::BankVerdict)>, ExperimentError> {
     let m = exp.diagnosed();
+    let mut cfg = cfg.clone();
+    cfg.trace = true;
     let mut out = Vec::new();
     for label in [0u8, 1u8] {
-        if let Some(tr) = trajectories.iter().find(|t| t.label == label) {
-            let mut cfg = cfg.clone();
-            cfg.trace = true;
+        if let Some(&tr) = trajectories.iter().find(|t| t.label == label) {
             let v = run_bank(
                 surrogate,
                 &SurrogateInput { diagnosed: m },
                 &cfg,
                 m,
-                &[*tr],
+                &[tr],
                 &|| {},
             )?;
-            if let Some(t) = observer_trace(set, tr, &v[0], m, names) {
-                out.push(t);
-            }
+            out.extend(v.into_iter().map(|v| (tr, v)));
         }
     }
     Ok(out)

@@ -369,6 +369,11 @@ pub struct Trace {
     pub log_likelihoods: Vec<Vec<f64>>,
     /// The nominal observer's windowed RMSE at every step (`None` before the first full window).
     pub nominal_window_rmse: Vec<Option<f64>>,
+    /// Per observer, its likelihood-ratio CUSUM against the nominal observer after every step
+    /// (see [`detect`](crate::detect)); empty for the observers that do not run from the first
+    /// step (the nominal one, plain stuck ones).
+    #[serde(default)]
+    pub likelihood_cusums: Vec<Vec<f64>>,
 }
 
 impl Trace {
@@ -585,6 +590,8 @@ pub(crate) struct Engine<M: DynamicsModel> {
     from_start: Vec<usize>,
     ratios: Vec<f64>,
     window_trace: Vec<Option<f64>>,
+    /// Per observer in `from_start`, its likelihood-ratio CUSUM after each step (traces only).
+    cusum_trace: Vec<Vec<f64>>,
     pub(crate) steps: usize,
     /// Per observer, its batched transition of the coming step.
     slots: Vec<Slot<M::Memory>>,
@@ -744,6 +751,7 @@ impl<M: DynamicsModel> Engine<M> {
             ratios: vec![0.0; from_start.len()],
             from_start,
             window_trace: Vec::new(),
+            cusum_trace: Vec::new(),
             steps: 0,
             slots: (0..modes).map(|_| Slot::new(n, m)).collect(),
             batching: raw.ekf.jacobian.exact,
@@ -795,6 +803,8 @@ impl<M: DynamicsModel> Engine<M> {
         self.detector.reset();
         self.tracker.reset();
         self.window_trace.clear();
+        self.cusum_trace.clear();
+        self.cusum_trace.resize(self.from_start.len(), Vec::new());
         self.steps = 0;
         Ok(())
     }
@@ -959,6 +969,10 @@ impl<M: DynamicsModel> Engine<M> {
         let det = self.feed_detector(k);
         if self.cfg.raw.trace {
             self.window_trace.push(self.detector.window_rmse());
+            let mut g = self.detector.likelihood_cusums();
+            for c in &mut self.cusum_trace {
+                c.push(g.next().unwrap_or(0.0));
+            }
         }
         self.steps += 1;
         det
@@ -1155,6 +1169,12 @@ impl<M: DynamicsModel> Engine<M> {
             squared_norms: self.obs.iter().map(|o| o.sq.clone()).collect(),
             log_likelihoods: self.obs.iter().map(|o| o.ll.clone()).collect(),
             nominal_window_rmse: self.window_trace.clone(),
+            likelihood_cusums: (0..self.obs.len())
+                .map(|i| match self.from_start.iter().position(|&j| j == i) {
+                    Some(c) => self.cusum_trace[c].clone(),
+                    None => Vec::new(),
+                })
+                .collect(),
         });
         let mut diagnosis = Diagnosis {
             rmse,

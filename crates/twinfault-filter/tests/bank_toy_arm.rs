@@ -562,6 +562,7 @@ fn likelihood_ratio_detector_alarms_after_the_onset_and_dates_it() {
         .expect("augmented observers run from step 0");
     cal.apply(&mut cfg.detection).unwrap();
     assert_eq!(cfg.detection.threshold, Some(level));
+    cfg.trace = true;
     println!(
         "likelihood-ratio threshold {level:.2} (clip {})",
         cfg.detection.llr_clip
@@ -583,6 +584,11 @@ fn likelihood_ratio_detector_alarms_after_the_onset_and_dates_it() {
             // An alarm before the onset is a false alarm too.
             (Some(_), Some(step)) if step < ONSET => early_alarms += 1,
             (Some(_), Some(step)) => {
+                // The traced CUSUMs cross the level exactly at the alarm.
+                let cusums = &d.trace.as_ref().unwrap().likelihood_cusums;
+                assert!(cusums[0].is_empty() && cusums[1..].iter().all(|c| c.len() == STEPS));
+                let top = |k: usize| cusums[1..].iter().map(|c| c[k]).fold(0.0, f64::max);
+                assert!(top(step) > level && top(step - 1) <= level);
                 let onset = d.onset_estimate.unwrap();
                 assert!(onset <= step);
                 if t.early_signal >= VISIBLE {

@@ -86,6 +86,9 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         for o in &tr.observers {
             keep(series::observers(&out, o)?);
         }
+        for d in &tr.detections {
+            keep(series::detection(&out, d)?);
+        }
     }
     for (set, t) in &metrics.test_sets {
         for (method, m) in &t.methods {

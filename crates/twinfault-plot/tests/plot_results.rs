@@ -10,8 +10,8 @@ use std::path::Path;
 use common::{keep_for_review, listing, png_size};
 use twinfault_experiments::fidelity::{Fidelity, FidelityRow, FidelityTrace};
 use twinfault_experiments::results::{
-    FreeRunTrace, MethodMetrics, Metrics, ObserverTrace, Prediction, SweepPoint, TestSetMetrics,
-    Timing, Traces, files, method, predictions_csv, timing_csv, write_json,
+    DetectionTrace, FreeRunTrace, MethodMetrics, Metrics, ObserverTrace, Prediction, SweepPoint,
+    TestSetMetrics, Timing, Traces, files, method, predictions_csv, timing_csv, write_json,
 };
 use twinfault_plot::{PlotError, plot_results};
 
@@ -207,6 +207,23 @@ fn traces() -> Traces {
                 })
             })
             .collect(),
+        detections: vec![DetectionTrace {
+            set: SETS[1].into(),
+            method: method::MEKF_SURROGATE_AUGMENTED.into(),
+            trajectory: 3,
+            true_label: "motor_1_stuck".into(),
+            predicted_label: "motor_1_stuck".into(),
+            t: t.clone(),
+            observers: labels()[1..].to_vec(),
+            cusums: vec![
+                t.iter().map(|&t| (t - 0.5).max(0.0) * 20.0).collect(),
+                vec![0.0; t.len()],
+            ],
+            threshold: 20.0,
+            detection_s: Some(1.51),
+            onset_estimate_s: Some(0.52),
+            true_onset_s: Some(0.5),
+        }],
     }
 }
 
@@ -226,6 +243,7 @@ fn expected() -> Vec<(String, u32, u32)> {
     let mut v = vec![
         ("observers_real_2024_10_03_0.png".to_string(), 1000, 900),
         ("observers_real_2024_10_03_3.png".to_string(), 1000, 900),
+        ("detection_real_2024_10_03_3.png".to_string(), 1000, 500),
         ("accuracy.png".to_string(), 1200, 650),
         // 3 rows + the Simulink reference: the minimum height.
         ("timing.png".to_string(), 1100, 420),
@@ -375,6 +393,9 @@ fn non_finite_and_empty_values_do_not_panic() {
     tr.free_runs[0].free_run.truncate(50);
     tr.fidelity.as_mut().unwrap().example.twin_joints.pop();
     tr.sweep[0].xyz_std = 1e300;
+    // Ragged CUSUMs and an alarm outside the time range still draw.
+    tr.detections[0].cusums[1].truncate(5);
+    tr.detections[0].detection_s = Some(1e9);
     write_json(&root.path().join(files::TRACES), &tr).unwrap();
 
     let written = plot_results(root.path()).unwrap();
@@ -389,6 +410,7 @@ fn non_finite_and_empty_values_do_not_panic() {
     );
     for n in [
         "observers_real_2024_10_03_3.png",
+        "detection_real_2024_10_03_3.png",
         "confusion_real_2024_10_03_mekf_surrogate.png",
         "accuracy.png",
         "timing.png",
@@ -400,5 +422,5 @@ fn non_finite_and_empty_values_do_not_panic() {
         assert!(names.contains(&n.to_string()), "{n} missing from {names:?}");
         png_size(&root.path().join(files::FIGURES).join(n));
     }
-    assert_eq!(names.len(), 11, "{names:?}");
+    assert_eq!(names.len(), 12, "{names:?}");
 }

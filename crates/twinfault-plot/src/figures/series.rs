@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 use twinfault_experiments::fidelity::Fidelity;
-use twinfault_experiments::results::{FreeRunTrace, ObserverTrace};
+use twinfault_experiments::results::{DetectionTrace, FreeRunTrace, ObserverTrace};
 
 use crate::error::PlotError;
 use crate::render::{Area, Drawn, TITLE, colour, file_part, font, render, s, short_label};
@@ -22,6 +22,25 @@ fn mm(v: &[[f64; 3]], axis: usize, n: usize) -> impl Iterator<Item = f64> + '_ {
 
 fn titled<'a>(area: &Area<'a>, title: &str) -> Result<Area<'a>, String> {
     area.titled(title, font(TITLE)).map_err(s)
+}
+
+/// The file `<kind>_<set>_<trajectory>.png` of a one-run figure and its title, with the run's
+/// true and predicted labels.
+fn run_figure(
+    dir: &Path,
+    kind: &str,
+    what: &str,
+    set: &str,
+    trajectory: u32,
+    (truth, predicted): (&str, &str),
+) -> (PathBuf, String) {
+    let path = dir.join(format!("{kind}_{}_{trajectory}.png", file_part(set)));
+    let title = format!(
+        "{what}, {set} #{trajectory}: true {}, predicted {}",
+        short_label(truth),
+        short_label(predicted)
+    );
+    (path, title)
 }
 
 /// `observers_<set>_<trajectory>.png`: observed x, y, z and each observer's one-step prediction.
@@ -59,20 +78,82 @@ pub(crate) fn observers(dir: &Path, tr: &ObserverTrace) -> Result<Option<PathBuf
     let Some(x) = time_range(&panels) else {
         return Ok(None);
     };
-    let path = dir.join(format!(
-        "observers_{}_{}.png",
-        file_part(&tr.set),
-        tr.trajectory
-    ));
-    let title = format!(
-        "One-step predictions, {} #{}: true {}, predicted {}",
-        tr.set,
+    let (path, title) = run_figure(
+        dir,
+        "observers",
+        "One-step predictions",
+        &tr.set,
         tr.trajectory,
-        short_label(&tr.true_label),
-        short_label(&tr.predicted_label)
+        (&tr.true_label, &tr.predicted_label),
     );
     render(&path, XYZ_SIZE, |root| {
         draw_stack(&titled(root, &title)?, &panels, x)
+    })
+    .map(Some)
+}
+
+/// `detection_<set>_<trajectory>.png`: a bank's likelihood-ratio CUSUM of each fault observer
+/// against the nominal one over time, its alarm level, the alarm and the true onset.
+pub(crate) fn detection(dir: &Path, tr: &DetectionTrace) -> Result<Option<PathBuf>, PlotError> {
+    let n = tr.t.len();
+    let lines = tr
+        .observers
+        .iter()
+        .zip(&tr.cusums)
+        .enumerate()
+        .map(|(i, (name, g))| {
+            let m = n.min(g.len());
+            // Colours as in the observer figures, where index 0 is the nominal observer.
+            Line::new(
+                Some(short_label(name)),
+                colour(i + 1),
+                2,
+                &tr.t[..m],
+                g[..m].iter().copied(),
+            )
+        })
+        .collect();
+    let mut panel = Panel::new("likelihood-ratio CUSUM", lines);
+    let Some(x) = time_range(std::slice::from_ref(&panel)) else {
+        return Ok(None);
+    };
+    let lines = &mut panel.lines;
+    lines.push(
+        Line::new(
+            Some(format!("alarm level {:.1}", tr.threshold)),
+            BLACK,
+            2,
+            &[x.start, x.end],
+            [tr.threshold; 2],
+        )
+        .dashed(),
+    );
+    if let Some(td) = tr.detection_s {
+        let onset = tr
+            .onset_estimate_s
+            .map_or(String::new(), |o| format!(", onset estimate {o:.2} s"));
+        lines.push(Line::new(
+            Some(format!("alarm at {td:.2} s{onset}")),
+            BLACK,
+            3,
+            &[td, td],
+            [0.0, tr.threshold],
+        ));
+    }
+    panel.legend = true;
+    if let Some(t0) = tr.true_onset_s {
+        panel.markers.push((t0, format!("true onset {t0:.2} s")));
+    }
+    let (path, title) = run_figure(
+        dir,
+        "detection",
+        "Detection",
+        &tr.set,
+        tr.trajectory,
+        (&tr.true_label, &tr.predicted_label),
+    );
+    render(&path, (1000, 500), |root| {
+        draw_panel(&titled(root, &title)?, &panel, x, Some("time (s)"))
     })
     .map(Some)
 }
@@ -280,6 +361,36 @@ mod tests {
         };
         assert_eq!(fidelity(dir.path(), &f).unwrap(), None);
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn detection_figure_draws_and_skips_empty_traces() {
+        let dir = tempfile::tempdir().unwrap();
+        let t: Vec<f64> = (0..200).map(|k| k as f64 * 0.01).collect();
+        let mut rising: Vec<f64> = t.iter().map(|&t| (t - 0.5).max(0.0) * 10.0).collect();
+        rising[50] = f64::NAN;
+        let tr = DetectionTrace {
+            set: "twin_test".into(),
+            method: "mekf_surrogate_augmented".into(),
+            trajectory: 7,
+            true_label: "motor_1_stuck".into(),
+            predicted_label: "motor_1_stuck".into(),
+            t: t.clone(),
+            observers: vec!["motor_1_stuck".into(), "motor_2_stuck".into()],
+            cusums: vec![rising, vec![0.0; 150]],
+            threshold: 5.0,
+            detection_s: Some(1.01),
+            onset_estimate_s: Some(0.51),
+            true_onset_s: Some(0.5),
+        };
+        let path = detection(dir.path(), &tr).unwrap().unwrap();
+        assert_eq!(path, dir.path().join("detection_twin_test_7.png"));
+        assert_eq!(std::fs::read(&path).unwrap()[..4], [0x89, b'P', b'N', b'G']);
+        let empty = DetectionTrace {
+            cusums: vec![vec![f64::NAN; 200], Vec::new()],
+            ..tr
+        };
+        assert_eq!(detection(dir.path(), &empty).unwrap(), None);
     }
 
     #[test]
