@@ -615,6 +615,26 @@ fn likelihood_ratio_detector_alarms_after_the_onset_and_dates_it() {
     assert_eq!(missed_visible, 0);
     assert!(errors.len() >= 3 * PER_CLASS * 4 / 5);
     assert!(errors.iter().all(|e| (-10..=10).contains(e)), "{errors:?}");
+    // A bank with plain stuck observers too: they start at the likelihood-ratio onset estimate,
+    // online as in batch.
+    let mut mixed = cfg.clone();
+    mixed.modes = BankConfig::standard_modes(3);
+    mixed
+        .modes
+        .extend((0..3).map(|input| Mode::StuckAugmented { input }));
+    let mut bank = ObserverBank::new(ServoArm::new(true), &mixed).unwrap();
+    let mut online = OnlineBank::new(ServoArm::new(true), &mixed).unwrap();
+    for t in fixture().test.iter().skip(PER_CLASS).step_by(7) {
+        let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        online.start(&t.x0).unwrap();
+        for (u, z) in t.u.iter().zip(&t.z) {
+            online.push(u, z).unwrap();
+        }
+        assert_eq!(online.finish().unwrap(), d);
+        if d.detected {
+            assert!(d.hold_values[1..=3].iter().all(Option::is_some), "{d:?}");
+        }
+    }
     // The bank without augmented observers cannot use it.
     let mut standard = base_config(BankConfig::standard_modes(3), estimate_hold());
     standard.detection.statistic = DetectionStatistic::LikelihoodRatio;
