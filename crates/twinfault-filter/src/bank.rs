@@ -314,8 +314,9 @@ impl BankConfig {
         self.detection
             .check()
             .map_err(|e| e.in_section("detection"))?;
+        // Augmented observers are the fault observers that run from the first step.
         if self.detection.statistic == DetectionStatistic::LikelihoodRatio
-            && !modes.iter().any(|m| m.is_fault() && m.is_augmented())
+            && !modes.iter().any(Mode::is_augmented)
         {
             return Err(FilterError::config(
                 "detection.statistic",
@@ -736,7 +737,7 @@ impl<M: DynamicsModel> Engine<M> {
         let detector = ResidualDetector::new(&raw.detection)?;
         let modes = cfg.modes.len();
         let from_start: Vec<usize> = (0..modes)
-            .filter(|&i| cfg.modes[i].is_fault() && cfg.modes[i].is_augmented())
+            .filter(|&i| cfg.modes[i].is_augmented())
             .collect();
         Ok(Engine {
             model,
@@ -749,9 +750,9 @@ impl<M: DynamicsModel> Engine<M> {
             x0_aug: vec![0.0; n + 1],
             ll_row: vec![0.0; modes],
             ratios: vec![0.0; from_start.len()],
+            cusum_trace: vec![Vec::new(); from_start.len()],
             from_start,
             window_trace: Vec::new(),
-            cusum_trace: Vec::new(),
             steps: 0,
             slots: (0..modes).map(|_| Slot::new(n, m)).collect(),
             batching: raw.ekf.jacobian.exact,
@@ -803,8 +804,7 @@ impl<M: DynamicsModel> Engine<M> {
         self.detector.reset();
         self.tracker.reset();
         self.window_trace.clear();
-        self.cusum_trace.clear();
-        self.cusum_trace.resize(self.from_start.len(), Vec::new());
+        self.cusum_trace.iter_mut().for_each(Vec::clear);
         self.steps = 0;
         Ok(())
     }
