@@ -503,10 +503,10 @@ pub struct SelectionRow {
     pub chosen: bool,
 }
 
-/// The label a diagnosis gives under a decision rule.
-fn decide(d: &Diagnosis, rule: DecisionRule, m: usize) -> u8 {
+/// The label a diagnosis gives under a decision rule when its observers are compared by `score`.
+fn decide(d: &Diagnosis, score: &[f64], rule: DecisionRule, m: usize) -> u8 {
     d.modes
-        .get(d.decide(rule))
+        .get(d.decide_scored(score, rule))
         .map_or(0, |&mode| mode_label(mode, m))
 }
 
@@ -551,58 +551,69 @@ where
         cfg.ekf.process_noise = diagonal(&scaled, 1e-14);
         let cal = calibrate_bank(model, input, &cfg, calibration, m, healthy)?;
         cal.apply(&mut cfg.detection)?;
-        for (&trim, &always_onset) in trims
-            .iter()
-            .flat_map(|t| onsets.iter().map(move |o| (t, o)))
-        {
+        // The trim only changes how the recorded innovations are scored, so one run per onset
+        // setting serves every trim (`Diagnosis::scores_with` is bit-exact with a rerun).
+        let mut runs = Vec::with_capacity(onsets.len());
+        for &always_onset in onsets {
             let mut cfg = cfg.clone();
-            cfg.score.trim_fraction = trim;
             if always_onset {
                 // Every trajectory gets an onset estimate (a forced detection at the end when the
                 // windowed detector stays quiet), so the stuck observers never hold from step 0.
                 cfg.detection.trajectory_threshold = Some(f64::MIN_POSITIVE);
             }
             let verdicts = run_bank(model, input, &cfg, m, all, &|| {})?;
-            for (rule, preference) in [
-                (DecisionRule::Threshold, 2),
-                (DecisionRule::ArgminAll, 1),
-                (DecisionRule::MaxProbability, 0),
-            ] {
-                let correct = all
+            runs.push((always_onset, cfg, verdicts));
+        }
+        for &trim in trims {
+            for (always_onset, cfg, verdicts) in &runs {
+                let always_onset = *always_onset;
+                let mut cfg = cfg.clone();
+                cfg.score.trim_fraction = trim;
+                let scores = verdicts
                     .iter()
-                    .zip(&verdicts)
-                    .filter(|(t, v)| decide(&v.diagnosis, rule, m) == t.label)
-                    .count();
-                let margin = median_log_margin(&verdicts, rule);
-                table.push(SelectionRow {
-                    bank: name.to_string(),
-                    q_scale: scale,
-                    q_xyz_scale: xyz_scale,
-                    trim_fraction: trim,
-                    always_onset,
-                    rule,
-                    correct,
-                    n: all.len(),
-                    median_log_margin: margin,
-                    chosen: false,
-                });
-                // Margins compared to 1e-3: finer differences are noise. Then the paper's
-                // rule, then the plain RMSE.
-                let score = (
-                    correct,
-                    (margin * 1e3).round() as i64,
-                    preference,
-                    i32::from(trim == 0.0),
-                );
-                if best.as_ref().is_none_or(|(b, _, _, _)| score > *b) {
-                    let mut chosen = cfg.clone();
-                    chosen.decision = rule;
-                    best = Some((
-                        score,
-                        (scale, xyz_scale, trim, always_onset, rule),
-                        chosen,
-                        cal,
-                    ));
+                    .map(|v| v.diagnosis.scores_with(&cfg.score))
+                    .collect::<Result<Vec<_>, _>>()?;
+                for (rule, preference) in [
+                    (DecisionRule::Threshold, 2),
+                    (DecisionRule::ArgminAll, 1),
+                    (DecisionRule::MaxProbability, 0),
+                ] {
+                    let correct = all
+                        .iter()
+                        .zip(verdicts.iter().zip(&scores))
+                        .filter(|(t, (v, s))| decide(&v.diagnosis, s, rule, m) == t.label)
+                        .count();
+                    let margin = median_log_margin(verdicts, &scores, rule);
+                    table.push(SelectionRow {
+                        bank: name.to_string(),
+                        q_scale: scale,
+                        q_xyz_scale: xyz_scale,
+                        trim_fraction: trim,
+                        always_onset,
+                        rule,
+                        correct,
+                        n: all.len(),
+                        median_log_margin: margin,
+                        chosen: false,
+                    });
+                    // Margins compared to 1e-3: finer differences are noise. Then the paper's
+                    // rule, then the plain RMSE.
+                    let score = (
+                        correct,
+                        (margin * 1e3).round() as i64,
+                        preference,
+                        i32::from(trim == 0.0),
+                    );
+                    if best.as_ref().is_none_or(|(b, _, _, _)| score > *b) {
+                        let mut chosen = cfg.clone();
+                        chosen.decision = rule;
+                        best = Some((
+                            score,
+                            (scale, xyz_scale, trim, always_onset, rule),
+                            chosen,
+                            cal,
+                        ));
+                    }
                 }
             }
         }
@@ -620,17 +631,20 @@ where
     Ok((cfg, cal))
 }
 
-/// Median over verdicts of log(second-best / decided observer's RMSE), the decided observer
-/// being the one `rule` names.
-fn median_log_margin(verdicts: &[crate::evaluate::BankVerdict], rule: DecisionRule) -> f64 {
+/// Median over verdicts of log(second-best / decided observer's score), the decided observer
+/// being the one `rule` names when the observers are compared by `scores` (one row per verdict).
+fn median_log_margin(
+    verdicts: &[crate::evaluate::BankVerdict],
+    scores: &[Vec<f64>],
+    rule: DecisionRule,
+) -> f64 {
     let mut margins: Vec<f64> = verdicts
         .iter()
-        .filter_map(|v| {
-            let d = &v.diagnosis;
-            let chosen = d.decide(rule);
-            let own = d.score[chosen];
-            let other = d
-                .score
+        .zip(scores)
+        .filter_map(|(v, score)| {
+            let chosen = v.diagnosis.decide_scored(score, rule);
+            let own = score[chosen];
+            let other = score
                 .iter()
                 .enumerate()
                 .filter(|&(i, _)| i != chosen)

@@ -94,10 +94,23 @@ impl ScoreConfig {
         if self.trim_fraction == 0.0 {
             return (squared_norms.iter().sum::<f64>() / squared_norms.len() as f64).sqrt();
         }
-        let mut means: Vec<f64> = squared_norms
-            .chunks(self.window)
+        self.trimmed(self.window_means(squared_norms))
+    }
+
+    /// The mean of `squared_norms` over each consecutive window of `window` steps (the last one
+    /// may be shorter).
+    pub fn window_means(&self, squared_norms: &[f64]) -> Vec<f64> {
+        squared_norms
+            .chunks(self.window.max(1))
             .map(|w| w.iter().sum::<f64>() / w.len() as f64)
-            .collect();
+            .collect()
+    }
+
+    /// The trimmed score from the window means.
+    fn trimmed(&self, mut means: Vec<f64>) -> f64 {
+        if means.is_empty() {
+            return f64::NAN;
+        }
         // NaN or inf (a diverged observer) sorts last and is never trimmed away unless all are.
         means.sort_by(f64::total_cmp);
         let keep = ((means.len() as f64) * (1.0 - self.trim_fraction)).ceil() as usize;
@@ -448,9 +461,45 @@ pub struct Diagnosis {
     pub steps: usize,
     /// Per-step records (only with `trace = true`).
     pub trace: Option<Trace>,
+    /// Per observer, the mean `‖y‖²` of each `score_window`-step window: enough to score the
+    /// observers with another trim fraction ([`Diagnosis::scores_with`]) without rerunning the
+    /// bank.
+    #[serde(default)]
+    pub window_means: Vec<Vec<f64>>,
+    /// The window length of `window_means` (the bank's `score.window`).
+    #[serde(default)]
+    pub score_window: usize,
 }
 
 impl Diagnosis {
+    /// The observers' scores under `score`, from the recorded window means: equal, bit for bit,
+    /// to the `score` the bank would have given with that configuration. Fails when `score`
+    /// asks for another window than the bank ran with, or is invalid.
+    pub fn scores_with(&self, score: &ScoreConfig) -> Result<Vec<f64>, FilterError> {
+        score.check()?;
+        if score.trim_fraction == 0.0 {
+            // The untrimmed score is the whole-trajectory RMSE, computed the same way.
+            return Ok(self.rmse.clone());
+        }
+        if score.window != self.score_window || self.window_means.len() != self.modes.len() {
+            return Err(FilterError::config(
+                "score.window",
+                format!(
+                    "{}: this diagnosis recorded windows of {} steps for {} of {} observers",
+                    score.window,
+                    self.score_window,
+                    self.window_means.len(),
+                    self.modes.len()
+                ),
+            ));
+        }
+        Ok(self
+            .window_means
+            .iter()
+            .map(|means| score.trimmed(means.clone()))
+            .collect())
+    }
+
     /// The predicted mode (`None` only for an inconsistent hand-made diagnosis).
     pub fn predicted_mode(&self) -> Option<Mode> {
         self.modes.get(self.predicted).copied()
@@ -460,6 +509,12 @@ impl Diagnosis {
     /// `predicted` is this under the configured rule, so other rules can be compared on the same
     /// verdict without rerunning the bank.
     pub fn decide(&self, rule: DecisionRule) -> usize {
+        self.decide_scored(&self.score, rule)
+    }
+
+    /// The observer `rule` picks when the observers are compared by `score` (one per observer,
+    /// e.g. from [`Diagnosis::scores_with`]) instead of the recorded scores.
+    pub fn decide_scored(&self, score: &[f64], rule: DecisionRule) -> usize {
         let nominal = self
             .modes
             .iter()
@@ -467,10 +522,10 @@ impl Diagnosis {
             .unwrap_or(0);
         match rule {
             DecisionRule::Threshold if self.detected => {
-                argmin_by(&self.score, |i| self.modes[i].is_fault()).unwrap_or(nominal)
+                argmin_by(score, |i| self.modes[i].is_fault()).unwrap_or(nominal)
             }
             DecisionRule::Threshold => nominal,
-            DecisionRule::ArgminAll => self.argmin,
+            DecisionRule::ArgminAll => argmin_by(score, |_| true).unwrap_or(nominal),
             DecisionRule::MaxProbability => argmin_by(
                 &self.probabilities.iter().map(|p| -p).collect::<Vec<_>>(),
                 |_| true,
@@ -1195,6 +1250,12 @@ impl<M: DynamicsModel> Engine<M> {
             nominal: self.nominal_statistics(),
             steps,
             trace,
+            window_means: self
+                .obs
+                .iter()
+                .map(|o| self.cfg.raw.score.window_means(&o.sq))
+                .collect(),
+            score_window: self.cfg.raw.score.window,
             modes,
         };
         diagnosis.predicted = diagnosis.decide(self.cfg.raw.decision);

@@ -519,6 +519,41 @@ fn traces_probability_history_and_alternative_rules() {
 }
 
 #[test]
+fn rescoring_with_another_trim_equals_a_rerun_bit_for_bit() {
+    let cfg = calibrated(base_config(BankConfig::standard_modes(3), estimate_hold()));
+    let (_, untrimmed) = evaluate(&cfg);
+    let mut changed = 0;
+    for trim in [0.0, 0.2, 0.5] {
+        let mut c = cfg.clone();
+        c.score.trim_fraction = trim;
+        let (_, rerun) = evaluate(&c);
+        for (a, b) in untrimmed.iter().zip(&rerun) {
+            let scores = a.scores_with(&c.score).unwrap();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&scores), bits(&b.score), "trim {trim}");
+            for rule in [
+                DecisionRule::Threshold,
+                DecisionRule::ArgminAll,
+                DecisionRule::MaxProbability,
+            ] {
+                assert_eq!(a.decide_scored(&scores, rule), b.decide(rule), "{rule:?}");
+            }
+            changed += usize::from(bits(&scores) != bits(&a.score));
+        }
+    }
+    // Both trims change the scores of every trajectory, so the equality above is not vacuous.
+    assert_eq!(changed, 2 * untrimmed.len());
+    // Another window cannot be scored from the recorded ones.
+    let mut other = cfg.score.clone();
+    other.window += 1;
+    other.trim_fraction = 0.2;
+    let err = untrimmed[0].scores_with(&other).unwrap_err();
+    assert!(err.to_string().contains("score.window"), "{err}");
+    other.trim_fraction = 1.5;
+    assert!(untrimmed[0].scores_with(&other).is_err());
+}
+
+#[test]
 fn end_of_trajectory_criterion_alone() {
     // The paper's detector: the nominal RMSE over the whole trajectory against its own 1 %
     // threshold, no windowed detector. Detection happens at the last step; online == batch.
