@@ -108,6 +108,11 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &with("[physics_bank]\nq_scale_grid = [0.1, 0.0]"),
             &["physics_bank.q_scale_grid", "positive"],
         ),
+        (
+            &with("[bank]\nllr_clip_grid = [0.1, -1.0]"),
+            &["bank.llr_clip_grid", "positive"],
+        ),
+        (&with("[bank]\nllr_clip_grid = []"), &["bank.llr_clip_grid"]),
         // Wrong types and missing sections.
         (&with("[dataset]\nper_label = \"many\""), &["per_label"]),
         ("name = \"t\"", &["robot"]),

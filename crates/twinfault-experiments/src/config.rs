@@ -163,6 +163,12 @@ pub struct BankSection {
     /// so it can compare their likelihoods with the nominal one's (default:
     /// `"likelihood_ratio"`; `"window_rmse"` is the nominal residual test of the standard bank).
     pub augmented_detection: twinfault_filter::DetectionStatistic,
+    /// Candidate clips `a` of the augmented bank's per-step likelihood ratios (see
+    /// `twinfault_filter::DetectionConfig::llr_clip`), for `select_on_twin`: after the bank's
+    /// noise, trim and rule are chosen, the clip that detects the most faulty runs of the twin
+    /// calibration split at the calibrated false-alarm level is kept (ties: the shorter median
+    /// delay, then the smaller clip) (default: `[0.1]`).
+    pub llr_clip_grid: Vec<f64>,
     /// Set `Q` from the surrogate's one-step error variance on the healthy calibration runs and
     /// `R` from the twin's sensor noise, instead of `filter.ekf` (default: `true`).
     pub estimate_noise: bool,
@@ -206,6 +212,7 @@ impl Default for BankSection {
             calibration: CalibrationConfig::default(),
             augmented: true,
             augmented_detection: twinfault_filter::DetectionStatistic::LikelihoodRatio,
+            llr_clip_grid: vec![0.1],
             estimate_noise: true,
             q_scale: 1.0,
             r_scale: 1.0,
@@ -483,6 +490,21 @@ impl ExperimentConfig {
             return Err(bad(
                 "bank.always_onset_grid",
                 "empty; expected [false], [true] or [false, true]".into(),
+            ));
+        }
+        if self.bank.llr_clip_grid.is_empty()
+            || self
+                .bank
+                .llr_clip_grid
+                .iter()
+                .any(|v| !(v.is_finite() && *v > 0.0))
+        {
+            return Err(bad(
+                "bank.llr_clip_grid",
+                format!(
+                    "{:?}: expected positive, finite clips",
+                    self.bank.llr_clip_grid
+                ),
             ));
         }
         if self.bank.trim_grid.is_empty()

@@ -128,6 +128,9 @@ pub struct BankModels {
     pub surrogate_q: Vec<f64>,
     /// The candidates tried on the twin calibration split, and which were kept.
     pub selection: Vec<SelectionRow>,
+    /// The augmented bank's likelihood-ratio clips tried on the twin calibration split.
+    #[serde(default)]
+    pub detector_selection: Vec<DetectorRow>,
 }
 
 /// File name of [`BankModels`] in a models directory.
@@ -503,6 +506,101 @@ pub struct SelectionRow {
     pub chosen: bool,
 }
 
+/// One clip of the augmented bank's likelihood-ratio detector, tried on the twin calibration split
+/// with the bank's kept noise, trim and rule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectorRow {
+    /// The clip `a` of the per-step likelihood ratios.
+    pub llr_clip: f64,
+    /// The alarm level calibrated on the healthy calibration runs at this clip.
+    pub threshold: f64,
+    /// Faulty calibration runs with an alarm.
+    pub detected: usize,
+    /// Faulty calibration runs.
+    pub faulty: usize,
+    /// Healthy calibration runs with an alarm (in-sample: their maxima set the level).
+    pub healthy_alarms: usize,
+    /// Healthy calibration runs.
+    pub healthy: usize,
+    /// Median over detected faulty runs of the alarm time minus the true onset (s).
+    pub median_delay_s: Option<f64>,
+    /// Correct decisions on the calibration split under the kept rule.
+    pub correct: usize,
+    /// Whether this clip was kept.
+    pub chosen: bool,
+}
+
+/// Keeps the likelihood-ratio clip of `clips` that detects the most faulty runs of `all` at the
+/// alarm level calibrated on `healthy` (ties: the shorter median delay, then the earlier clip),
+/// after the rest of `cfg` was chosen; returns the bank with that clip and its calibration. The
+/// decision is scored too, and ranks first, since a clip changes it under the threshold rule.
+#[allow(clippy::too_many_arguments)]
+fn select_detector<M, I>(
+    model: &M,
+    input: &I,
+    cfg: &BankConfig,
+    clips: &[f64],
+    calibration: &twinfault_filter::CalibrationConfig,
+    m: usize,
+    healthy: &[&Trajectory],
+    all: &[&Trajectory],
+    table: &mut Vec<DetectorRow>,
+) -> Result<(BankConfig, Calibration), ExperimentError>
+where
+    M: twinfault_filter::DynamicsModel + Clone + Send + Sync,
+    I: crate::evaluate::BankInput + Sync,
+{
+    /// (correct, detected, minus the median delay in ms).
+    type Score = (usize, usize, i64);
+    let mut best: Option<(Score, usize, BankConfig, Calibration)> = None;
+    for &clip in clips {
+        let mut c = cfg.clone();
+        c.detection.llr_clip = clip;
+        let cal = calibrate_bank(model, input, &c, calibration, m, healthy)?;
+        cal.apply(&mut c.detection)?;
+        let verdicts = run_bank(model, input, &c, m, all, &|| {})?;
+        let (mut detected, mut faulty, mut alarms, mut correct) = (0, 0, 0, 0);
+        let mut delays = Vec::new();
+        for (t, v) in all.iter().zip(&verdicts) {
+            let d = &v.diagnosis;
+            correct += usize::from(decide(d, &d.score, c.decision, m) == t.label);
+            if t.label == Condition::Healthy.id(m) {
+                alarms += usize::from(d.detected);
+                continue;
+            }
+            faulty += 1;
+            if let Some(step) = d.detection_step {
+                detected += 1;
+                if let (Some(at), Some(onset)) = (t.t.get(step), t.fault_onset_s) {
+                    delays.push(at - onset);
+                }
+            }
+        }
+        delays.sort_by(f64::total_cmp);
+        let median_delay_s = delays.get(delays.len() / 2).copied();
+        let threshold = cal.likelihood_threshold.unwrap_or(f64::NAN);
+        table.push(DetectorRow {
+            llr_clip: clip,
+            threshold,
+            detected,
+            faulty,
+            healthy_alarms: alarms,
+            healthy: all.len() - faulty,
+            median_delay_s,
+            correct,
+            chosen: false,
+        });
+        let delay_ms = median_delay_s.map_or(i64::MIN, |s| -(s * 1e3).round() as i64);
+        let score = (correct, detected, delay_ms);
+        if best.as_ref().is_none_or(|(b, _, _, _)| score > *b) {
+            best = Some((score, table.len() - 1, c, cal));
+        }
+    }
+    let (_, row, cfg, cal) = best.expect("the clip grid is not empty");
+    table[row].chosen = true;
+    Ok((cfg, cal))
+}
+
 /// The label a diagnosis gives under a decision rule when its observers are compared by `score`.
 fn decide(d: &Diagnosis, score: &[f64], rule: DecisionRule, m: usize) -> u8 {
     d.modes
@@ -720,6 +818,7 @@ fn calibrate_all(
         vec![(1.0, 1.0)]
     };
     let mut selection = Vec::new();
+    let mut detector_selection = Vec::new();
     let (standard, calibration) = select_bank(
         method::MEKF_SURROGATE,
         &model,
@@ -757,7 +856,24 @@ fn calibrate_all(
             all,
             &mut selection,
         )?;
-        (Some(cfg), Some(cal))
+        let likelihood_ratio =
+            cfg.detection.statistic == twinfault_filter::DetectionStatistic::LikelihoodRatio;
+        if section.select_on_twin && likelihood_ratio {
+            let (cfg, cal) = select_detector(
+                &model,
+                &input,
+                &cfg,
+                &section.llr_clip_grid,
+                &section.calibration,
+                m,
+                healthy,
+                all,
+                &mut detector_selection,
+            )?;
+            (Some(cfg), Some(cal))
+        } else {
+            (Some(cfg), Some(cal))
+        }
     } else {
         (None, None)
     };
@@ -832,6 +948,7 @@ fn calibrate_all(
         physics_calibration,
         surrogate_q,
         selection,
+        detector_selection,
     })
 }
 
@@ -1298,6 +1415,7 @@ pub(crate) fn evaluate_all(
         "mekf_physics": prepared.bank.physics_calibration,
         "surrogate_process_noise_variance": prepared.bank.surrogate_q,
         "selection_on_twin_calibration_split": prepared.bank.selection,
+        "detector_selection_on_twin_calibration_split": prepared.bank.detector_selection,
         "decision_rules": {
             "mekf_surrogate": prepared.bank.standard.decision,
             "mekf_surrogate_augmented": prepared.bank.augmented.as_ref().map(|b| b.decision),
