@@ -148,6 +148,41 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         summary.metrics.test_sets["real_2024_10_03"].methods["mekf_surrogate"].correct
     );
 
+    // The detector's clip was chosen on the twin calibration split: one row per candidate of
+    // smoke.toml, one kept, ranked first by (correct, alarms); the saved bank uses it.
+    let rows = m["calibration"]["detector_selection_on_twin_calibration_split"]
+        .as_array()
+        .unwrap();
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    let kept: Vec<&Value> = rows.iter().filter(|r| r["chosen"] == true).collect();
+    assert_eq!(kept.len(), 1);
+    let rank = |r: &Value| {
+        (
+            r["correct"].as_u64().unwrap(),
+            r["detected"].as_u64().unwrap(),
+        )
+    };
+    for r in rows {
+        assert!(
+            rank(r) <= rank(kept[0]),
+            "{r} outranks the kept {}",
+            kept[0]
+        );
+        assert!(r["detected"].as_u64() <= r["faulty"].as_u64());
+        assert!(
+            r["threshold"]
+                .as_f64()
+                .is_some_and(|t| t.is_finite() && t > 0.0)
+        );
+    }
+    let bank: Value =
+        serde_json::from_str(&std::fs::read_to_string(summary.models.join("bank.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        bank["augmented"]["detection"]["llr_clip"], kept[0]["llr_clip"],
+        "the saved augmented bank carries the kept clip"
+    );
+
     // The saved models diagnose any dataset in our format.
     let cache_ds = std::fs::read_dir(tmp.path().join("runs/cache"))
         .unwrap()
