@@ -164,10 +164,12 @@ pub struct BankSection {
     /// `"likelihood_ratio"`; `"window_rmse"` is the nominal residual test of the standard bank).
     pub augmented_detection: twinfault_filter::DetectionStatistic,
     /// Candidate clips `a` of the augmented bank's per-step likelihood ratios (see
-    /// `twinfault_filter::DetectionConfig::llr_clip`), for `select_on_twin`: after the bank's
-    /// noise, trim and rule are chosen, the clip that detects the most faulty runs of the twin
-    /// calibration split at the calibrated false-alarm level is kept (ties: the shorter median
-    /// delay, then the smaller clip) (default: `[0.1]`).
+    /// `twinfault_filter::DetectionConfig::llr_clip`), for `select_on_twin`. After the bank's
+    /// noise, trim and rule are chosen, each clip gets its alarm level from the healthy
+    /// calibration runs; kept is the clip with the most correct decisions on the twin
+    /// calibration split (a clip matters for them only under the threshold rule), then the most
+    /// faulty runs alarmed, then the shorter median delay, then the earlier one in the list
+    /// (default: `[0.1]`).
     pub llr_clip_grid: Vec<f64>,
     /// Set `Q` from the surrogate's one-step error variance on the healthy calibration runs and
     /// `R` from the twin's sensor noise, instead of `filter.ekf` (default: `true`).

@@ -522,7 +522,8 @@ impl Diagnosis {
             .unwrap_or(0);
         match rule {
             DecisionRule::Threshold if self.detected => {
-                argmin_by(score, |i| self.modes[i].is_fault()).unwrap_or(nominal)
+                argmin_by(score, |i| self.modes.get(i).is_some_and(|m| m.is_fault()))
+                    .unwrap_or(nominal)
             }
             DecisionRule::Threshold => nominal,
             DecisionRule::ArgminAll => argmin_by(score, |_| true).unwrap_or(nominal),
