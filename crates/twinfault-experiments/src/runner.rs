@@ -541,6 +541,8 @@ fn select_detector<M, I>(
     cfg: &BankConfig,
     clips: &[f64],
     calibration: &twinfault_filter::CalibrationConfig,
+    labels: &[u8],
+    dt: f64,
     m: usize,
     healthy: &[&Trajectory],
     all: &[&Trajectory],
@@ -552,6 +554,14 @@ where
 {
     /// (correct, detected, minus the median delay in ms).
     type Score = (usize, usize, i64);
+    let names = twinfault_data::label_names(m);
+    let name = |l: u8| {
+        names
+            .get(&l)
+            .cloned()
+            .unwrap_or_else(|| format!("label_{l}"))
+    };
+    let healthy_name = name(Condition::Healthy.id(m));
     let mut best: Option<(Score, usize, BankConfig, Calibration)> = None;
     for &clip in clips {
         let mut c = cfg.clone();
@@ -559,25 +569,17 @@ where
         let cal = calibrate_bank(model, input, &c, calibration, m, healthy)?;
         cal.apply(&mut c.detection)?;
         let verdicts = run_bank(model, input, &c, m, all, &|| {})?;
-        let (mut detected, mut faulty, mut alarms, mut correct) = (0, 0, 0, 0);
-        let mut delays = Vec::new();
-        for (t, v) in all.iter().zip(&verdicts) {
-            let d = &v.diagnosis;
-            correct += usize::from(decide(d, &d.score, c.decision, m) == t.label);
-            if t.label == Condition::Healthy.id(m) {
-                alarms += usize::from(d.detected);
-                continue;
-            }
-            faulty += 1;
-            if let Some(step) = d.detection_step {
-                detected += 1;
-                if let (Some(at), Some(onset)) = (t.t.get(step), t.fault_onset_s) {
-                    delays.push(at - onset);
-                }
-            }
-        }
-        delays.sort_by(f64::total_cmp);
-        let median_delay_s = delays.get(delays.len() / 2).copied();
+        // The evaluation's own bookkeeping: prediction rows, their onset statistics.
+        let (pairs, rows) =
+            bank_predictions("calibration", "", labels, &name, m, dt, all, &verdicts);
+        let correct = pairs.iter().filter(|(t, p)| t == p).count();
+        let onset = onset_stats(&rows);
+        let (detected, faulty) = (onset.detected, onset.faulty);
+        let median_delay_s = onset.median_detection_delay_s;
+        let alarms = rows
+            .iter()
+            .filter(|r| r.true_label == healthy_name && r.detection_s.is_some())
+            .count();
         let threshold = cal.likelihood_threshold.unwrap_or(f64::NAN);
         table.push(DetectorRow {
             llr_clip: clip,
@@ -858,22 +860,25 @@ fn calibrate_all(
         )?;
         let likelihood_ratio =
             cfg.detection.statistic == twinfault_filter::DetectionStatistic::LikelihoodRatio;
-        if section.select_on_twin && likelihood_ratio {
-            let (cfg, cal) = select_detector(
+        let (cfg, cal) = if section.select_on_twin && likelihood_ratio {
+            let labels: Vec<u8> = exp.conditions.iter().map(|c| c.id(m)).collect();
+            select_detector(
                 &model,
                 &input,
                 &cfg,
                 &section.llr_clip_grid,
                 &section.calibration,
+                &labels,
+                c.twin.dt,
                 m,
                 healthy,
                 all,
                 &mut detector_selection,
-            )?;
-            (Some(cfg), Some(cal))
+            )?
         } else {
-            (Some(cfg), Some(cal))
-        }
+            (cfg, cal)
+        };
+        (Some(cfg), Some(cal))
     } else {
         (None, None)
     };
