@@ -113,6 +113,22 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &["bank.llr_clip_grid", "positive"],
         ),
         (&with("[bank]\nllr_clip_grid = []"), &["bank.llr_clip_grid"]),
+        (
+            &with("[twin.servo]\ndelay_s = -0.01"),
+            &["twin.servo.delay_s", "allowed range"],
+        ),
+        (
+            &with("[twin.servo]\ndeadband_deg = 45.0"),
+            &["twin.servo.deadband_deg", "allowed range"],
+        ),
+        (
+            &with("[twin.randomization]\ndeadband_deg = [0.5, 0.1]"),
+            &["twin.randomization.deadband_deg", "lower bound exceeds"],
+        ),
+        (
+            &with("[twin.randomization]\ndelay_s = [0.0, 2.0]"),
+            &["twin.randomization.delay_s", "allowed range"],
+        ),
         // Wrong types and missing sections.
         (&with("[dataset]\nper_label = \"many\""), &["per_label"]),
         ("name = \"t\"", &["robot"]),

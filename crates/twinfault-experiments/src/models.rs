@@ -6,7 +6,7 @@ use nalgebra::DMatrix;
 use twinfault_filter::{DynamicsModel, TransitionRequest};
 use twinfault_learn::{BatchScratch, LstmMemory, StepRequest, StepScratch, SurrogateStep};
 use twinfault_robot::RobotModel;
-use twinfault_twin::{ArmSim, JointState, SimParams, TwinConfig};
+use twinfault_twin::{ArmSim, JointState, ServoMemory, SimParams, TwinConfig};
 
 /// The surrogate as a filter model. State `[x, y, z, q_1..q_M]` (m, rad), input the M diagnosed
 /// commands, measurement the end-effector position `[x, y, z]`.
@@ -173,7 +173,8 @@ const VELOCITY_BOUND_FACTOR: f64 = 2.0;
 /// The rapier twin as a filter model: the "computationally expensive" multi-observer the paper
 /// replaces. State `[q_1..q_M, q̇_1..q̇_M]` of the diagnosed joints (the others hold their
 /// commands), input the M diagnosed commands, measurement the forward kinematics of `q`. Memory:
-/// the servo set-points (`None` at the start: the servos start at rest where the joints are).
+/// the servos' set-points, deadband holds and commands in transit (`None` at the start: the
+/// servos start at rest where the joints are).
 ///
 /// Not bit-pure, unlike [`SurrogateModel`]: rapier moves the joints to `x` by an `f32`
 /// displacement from where the previous call left them, and its solver warm-starts from the
@@ -238,7 +239,7 @@ impl Clone for PhysicsModel {
 }
 
 impl DynamicsModel for PhysicsModel {
-    type Memory = Option<Vec<f64>>;
+    type Memory = Option<ServoMemory>;
 
     fn state_dim(&self) -> usize {
         2 * self.m
@@ -276,15 +277,15 @@ impl DynamicsModel for PhysicsModel {
         self.state.q[m..].copy_from_slice(&self.hold);
         self.state.qd[m..].fill(0.0);
         self.sim.set_state(&self.state);
-        if let Some(sp) = memory {
-            self.sim.set_setpoints(sp);
+        if let Some(servo) = memory {
+            self.sim.set_servo_memory(servo);
         }
         self.command[..m].copy_from_slice(u);
         self.sim.step(&self.command);
         let s = self.sim.state();
         x_next[..m].copy_from_slice(&s.q[..m]);
         x_next[m..2 * m].copy_from_slice(&s.qd[..m]);
-        Some(self.sim.setpoints().to_vec())
+        Some(self.sim.servo_memory().clone())
     }
 
     fn measure(&self, x: &[f64], z: &mut [f64]) {

@@ -55,6 +55,14 @@ pub struct ServoConfig {
     pub max_speed: f64,
     /// Viscous joint friction (rapier's per-DOF damping, 1/s) (default: `0.0`).
     pub joint_damping: f64,
+    /// Transport delay (s): a command reaches the servo this long after it was sent (bus, servo
+    /// firmware), rounded to whole samples (default: `0.0`).
+    pub delay_s: f64,
+    /// Deadband (degrees): once the set-point has come to rest, the servo stops driving as soon as
+    /// the joint is within this angle of it and holds where it stopped, until the set-point moves
+    /// farther than this from the held angle — so a move ends short of its target, as the
+    /// ArmPi's bus servos do (default: `0.0`, no deadband).
+    pub deadband_deg: f64,
 }
 
 impl Default for ServoConfig {
@@ -65,6 +73,8 @@ impl Default for ServoConfig {
             max_torque: 1.5,
             max_speed: 6.5,
             joint_damping: 0.0,
+            delay_s: 0.0,
+            deadband_deg: 0.0,
         }
     }
 }
@@ -106,6 +116,14 @@ impl ServoConfig {
             0.0,
             1e3,
             "1/s",
+        )?;
+        check_range(&format!("{prefix}.delay_s"), self.delay_s, 0.0, 1.0, "s")?;
+        check_range(
+            &format!("{prefix}.deadband_deg"),
+            self.deadband_deg,
+            0.0,
+            20.0,
+            "degrees",
         )
     }
 }
@@ -378,6 +396,13 @@ pub struct RandomizationConfig {
     pub max_torque: [f64; 2],
     /// Factor range on each body's mass and inertia, drawn per body (default: `[0.9, 1.1]`).
     pub mass: [f64; 2],
+    /// Range of each servo's deadband (degrees), drawn per joint in place of `servo.deadband_deg`
+    /// (default: none, every servo has `servo.deadband_deg`). Drawn from a stream of its own, so
+    /// setting it changes nothing else of a trajectory.
+    pub deadband_deg: Option<[f64; 2]>,
+    /// Range of each servo's transport delay (s), drawn per joint in place of `servo.delay_s`
+    /// (default: none). Drawn from the same stream as `deadband_deg`.
+    pub delay_s: Option<[f64; 2]>,
 }
 
 impl Default for RandomizationConfig {
@@ -386,6 +411,8 @@ impl Default for RandomizationConfig {
             servo_gain: [0.8, 1.2],
             max_torque: [0.9, 1.1],
             mass: [0.9, 1.1],
+            deadband_deg: None,
+            delay_s: None,
         }
     }
 }
@@ -407,7 +434,14 @@ impl RandomizationConfig {
             100.0,
             "factor",
         )?;
-        check_pair("randomization.mass", self.mass, 0.01, 100.0, "factor")
+        check_pair("randomization.mass", self.mass, 0.01, 100.0, "factor")?;
+        if let Some(range) = self.deadband_deg {
+            check_pair("randomization.deadband_deg", range, 0.0, 20.0, "degrees")?;
+        }
+        if let Some(range) = self.delay_s {
+            check_pair("randomization.delay_s", range, 0.0, 1.0, "s")?;
+        }
+        Ok(())
     }
 }
 

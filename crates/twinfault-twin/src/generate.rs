@@ -9,7 +9,7 @@ use twinfault_data::{Condition, Trajectory};
 use twinfault_robot::{RobotModel, ServoEncoding};
 
 use crate::commands::{delayed_execution, generate_commands, start_pose};
-use crate::config::{Onset, StuckMechanism, TwinConfig};
+use crate::config::{Onset, RandomizationConfig, StuckMechanism, TwinConfig};
 use crate::sim::{ArmSim, SimParams};
 
 /// What to simulate: an id, a condition and the trajectory's own seed.
@@ -84,6 +84,35 @@ pub fn randomized_params<R: rand::Rng + ?Sized>(
     params
 }
 
+/// Index of the stream [`spread_servo_timing`] draws from (under the trajectory's seed).
+const SERVO_TIMING_STREAM: u64 = 0x5E12_0D1A;
+
+/// Draws each servo's deadband and transport delay from `randomization.deadband_deg` and
+/// `randomization.delay_s` where they are set. The draws come from a stream of their own (seeded
+/// from `seed`), so the rest of a trajectory — commands, faults, noise — is the same with or
+/// without them.
+pub fn spread_servo_timing(randomization: &RandomizationConfig, params: &mut SimParams, seed: u64) {
+    if randomization.deadband_deg.is_none() && randomization.delay_s.is_none() {
+        return;
+    }
+    let mut rng = StdRng::seed_from_u64(trajectory_seed(seed, SERVO_TIMING_STREAM));
+    let mut draw = |[lo, hi]: [f64; 2]| {
+        if hi > lo {
+            rng.random_range(lo..=hi)
+        } else {
+            lo
+        }
+    };
+    for servo in &mut params.servos {
+        if let Some(range) = randomization.deadband_deg {
+            servo.deadband_deg = draw(range);
+        }
+        if let Some(range) = randomization.delay_s {
+            servo.delay_s = draw(range);
+        }
+    }
+}
+
 /// Simulates one trajectory.
 ///
 /// `n_diagnosed` is the number of leading actuated joints that get random commands and can fail
@@ -98,7 +127,8 @@ pub fn simulate(
 ) -> Trajectory {
     let n = robot.dof();
     let mut rng = StdRng::seed_from_u64(spec.seed);
-    let params = randomized_params(robot, config, &mut rng);
+    let mut params = randomized_params(robot, config, &mut rng);
+    spread_servo_timing(&config.randomization, &mut params, spec.seed);
     let q0 = start_pose(&config.commands, n, n_diagnosed, &mut rng);
     let cmd = generate_commands(&config.commands, n, n_diagnosed, &q0, &mut rng);
     let steps = config.commands.steps();

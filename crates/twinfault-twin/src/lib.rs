@@ -20,6 +20,7 @@ pub use config::{
 };
 pub use error::TwinError;
 pub use generate::{
-    TrajectorySpec, plan, randomized_params, replay, simulate, simulate_all, trajectory_seed,
+    TrajectorySpec, plan, randomized_params, replay, simulate, simulate_all, spread_servo_timing,
+    trajectory_seed,
 };
-pub use sim::{ArmSim, JointState, SimParams};
+pub use sim::{ArmSim, JointState, ServoMemory, SimParams};

@@ -1,6 +1,8 @@
 //! The rapier multibody of a [`RobotModel`] with one position servo per actuated joint, and the
 //! step API a filter can drive (set the joint state, apply commands, advance, read back).
 
+use std::collections::VecDeque;
+
 use nalgebra::{Isometry3, Matrix3, Vector3};
 use rapier3d::prelude::*;
 use twinfault_robot::RobotModel;
@@ -50,6 +52,21 @@ pub struct JointState {
     pub qd: Vec<f64>,
 }
 
+/// The servo loops' own state besides the joints: what, with [`JointState`], makes the next step
+/// of an [`ArmSim`] a function of its inputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServoMemory {
+    /// Rate-limited set-point of each servo (rad).
+    pub setpoint: Vec<f64>,
+    /// The angle each servo holds inside its deadband (`None` while it drives).
+    pub hold: Vec<Option<f64>>,
+    /// Commands sent but not yet arrived, oldest first: one per sample of transport delay.
+    pub pending: Vec<VecDeque<f64>>,
+}
+
+/// Set-point moves smaller than this (rad) count as a set-point at rest.
+const SETPOINT_REST: f64 = 1e-9;
+
 /// A simulated arm.
 pub struct ArmSim {
     robot: RobotModel,
@@ -59,8 +76,10 @@ pub struct ArmSim {
     handles: Vec<MultibodyJointHandle>,
     /// Generalized coordinate of each actuated joint (`None` while locked).
     dof: Vec<Option<usize>>,
-    /// Rate-limited set-point of each servo (rad).
-    setpoint: Vec<f64>,
+    /// Set-points, deadband holds and commands in transit.
+    servo: ServoMemory,
+    /// Transport delay of each servo in samples.
+    delay_steps: Vec<usize>,
     locked: Vec<Option<f64>>,
 }
 
@@ -68,7 +87,7 @@ impl std::fmt::Debug for ArmSim {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ArmSim")
             .field("dof", &self.handles.len())
-            .field("setpoint", &self.setpoint)
+            .field("servo", &self.servo)
             .field("locked", &self.locked)
             .finish_non_exhaustive()
     }
@@ -209,13 +228,23 @@ impl ArmSim {
         assert_eq!(q0.len(), n, "one initial angle per actuated joint");
         let locked = vec![None; n];
         let (world, handles, dof) = build_world(robot, params, &locked, q0);
+        let delay_steps = params
+            .servos
+            .iter()
+            .map(|s| (s.delay_s / params.dt).round() as usize)
+            .collect();
         let mut sim = Self {
             robot: robot.clone(),
             params: params.clone(),
             world,
             handles,
             dof,
-            setpoint: q0.to_vec(),
+            servo: ServoMemory {
+                setpoint: q0.to_vec(),
+                hold: vec![None; n],
+                pending: vec![VecDeque::new(); n],
+            },
+            delay_steps,
             locked,
         };
         sim.set_state(&JointState {
@@ -267,7 +296,8 @@ impl ArmSim {
     }
 
     /// Overwrites the joint state (positions, velocities; locked joints keep their lock angle)
-    /// and resets the servo set-points to the new positions; link poses are updated at once.
+    /// and resets the servos to rest there: set-points at the new positions, no deadband hold,
+    /// the commands in transit equal to the new positions. Link poses are updated at once.
     pub fn set_state(&mut self, state: &JointState) {
         let current = self.state();
         let Some((mb, _)) = self.world.multibody_joints.get_mut(self.handles[0]) else {
@@ -291,8 +321,12 @@ impl ArmSim {
         }
         mb.forward_kinematics(&self.world.bodies, false);
         mb.update_rigid_bodies(&mut self.world.bodies, true);
-        for (i, sp) in self.setpoint.iter_mut().enumerate() {
-            *sp = self.locked[i].unwrap_or(state.q[i]);
+        for i in 0..self.servo.setpoint.len() {
+            let at = self.locked[i].unwrap_or(state.q[i]);
+            self.servo.setpoint[i] = at;
+            self.servo.hold[i] = None;
+            self.servo.pending[i].clear();
+            self.servo.pending[i].extend(std::iter::repeat_n(at, self.delay_steps[i]));
         }
     }
 
@@ -305,14 +339,15 @@ impl ArmSim {
                 state.qd[i] = 0.0;
             }
         }
-        let setpoint = self.setpoint.clone();
-        let (world, handles, dof) = build_world(&self.robot, &self.params, &locked, &setpoint);
+        let servo = self.servo.clone();
+        let (world, handles, dof) =
+            build_world(&self.robot, &self.params, &locked, &servo.setpoint);
         self.world = world;
         self.handles = handles;
         self.dof = dof;
         self.locked = locked;
         self.set_state(&state);
-        self.setpoint = setpoint;
+        self.servo = servo;
     }
 
     /// Locks joint `i` at angle `q`: a physically stuck (jammed) motor. The joint becomes a rigid
@@ -329,19 +364,40 @@ impl ArmSim {
         let angle = locked[i].take();
         self.rebuild(locked);
         if let Some(angle) = angle {
-            self.setpoint[i] = angle;
+            self.servo.setpoint[i] = angle;
+            self.servo.hold[i] = None;
         }
     }
 
     /// The servo set-points (rad): the rate-limited commands the PD laws act on. Together with
     /// [`ArmSim::state`] they are the whole state of the twin.
     pub fn setpoints(&self) -> &[f64] {
-        &self.setpoint
+        &self.servo.setpoint
     }
 
     /// Overwrites the servo set-points (after [`ArmSim::set_state`], which resets them).
     pub fn set_setpoints(&mut self, setpoints: &[f64]) {
-        self.setpoint.copy_from_slice(setpoints);
+        self.servo.setpoint.copy_from_slice(setpoints);
+    }
+
+    /// The servos' whole memory: set-points, deadband holds, commands in transit. With
+    /// [`ArmSim::state`] it is the whole state of the twin.
+    pub fn servo_memory(&self) -> &ServoMemory {
+        &self.servo
+    }
+
+    /// Overwrites the servos' memory (after [`ArmSim::set_state`], which resets it).
+    ///
+    /// # Panics
+    /// If `memory` does not have one entry per actuated joint, or a joint's commands in transit
+    /// are not as many as its delay in samples.
+    pub fn set_servo_memory(&mut self, memory: &ServoMemory) {
+        assert_eq!(memory.setpoint.len(), self.dof(), "one set-point per joint");
+        assert_eq!(memory.hold.len(), self.dof(), "one hold per joint");
+        for (p, &d) in memory.pending.iter().zip(&self.delay_steps) {
+            assert_eq!(p.len(), d, "one command in transit per sample of delay");
+        }
+        self.servo.clone_from(memory);
     }
 
     /// Whether joint `i` is locked, and at which angle.
@@ -351,21 +407,57 @@ impl ArmSim {
 
     /// Applies one command per joint (rad) for one sample time and advances the physics.
     ///
-    /// Each servo's set-point moves towards its command at most `max_speed · dt` per sample; the
-    /// PD law acts on the set-point, limited to the torque bound.
+    /// A command reaches its servo after the servo's transport delay. Each servo's set-point
+    /// moves towards the command that has arrived at most `max_speed · dt` per sample; the PD law
+    /// acts on the set-point, limited to the torque bound — or, with a deadband, on the angle
+    /// the servo holds (see [`ServoConfig::deadband_deg`]).
     ///
     /// # Panics
     /// If `command` does not have one entry per actuated joint.
     pub fn step(&mut self, command: &[f64]) {
         assert_eq!(command.len(), self.dof(), "one command per actuated joint");
-        for (i, &command) in command.iter().enumerate() {
+        let deadbands = self.params.servos.iter().any(|s| s.deadband_deg > 0.0);
+        let q = if deadbands {
+            self.positions()
+        } else {
+            Vec::new()
+        };
+        for (i, &sent) in command.iter().enumerate() {
+            let command = if self.delay_steps[i] == 0 {
+                sent
+            } else {
+                let pending = &mut self.servo.pending[i];
+                pending.push_back(sent);
+                pending
+                    .pop_front()
+                    .expect("one command per sample of delay")
+            };
             if self.locked[i].is_some() {
                 continue;
             }
             let servo = &self.params.servos[i];
             let max = servo.max_speed * self.params.dt;
-            let target = self.setpoint[i] + (command - self.setpoint[i]).clamp(-max, max);
-            self.setpoint[i] = target;
+            let previous = self.servo.setpoint[i];
+            let setpoint = previous + (command - previous).clamp(-max, max);
+            self.servo.setpoint[i] = setpoint;
+            let target = if servo.deadband_deg > 0.0 {
+                let band = servo.deadband_deg.to_radians();
+                match self.servo.hold[i] {
+                    Some(held) if (setpoint - held).abs() <= band => held,
+                    _ => {
+                        let at_rest = (setpoint - previous).abs() <= SETPOINT_REST;
+                        if at_rest && (setpoint - q[i]).abs() <= band {
+                            self.servo.hold[i] = Some(q[i]);
+                            q[i]
+                        } else {
+                            self.servo.hold[i] = None;
+                            setpoint
+                        }
+                    }
+                }
+            } else {
+                setpoint
+            };
             let (mb, id) = self
                 .world
                 .multibody_joints

@@ -1,6 +1,9 @@
 //! Physics of the ArmPi twin: forward kinematics agrees with rapier's link poses, a healthy joint
-//! settles on a held command, a stuck joint stays locked while the others keep tracking, and the
-//! steady-state-error offsets stay in their configured band.
+//! settles on a held command, a stuck joint stays locked while the others keep tracking, the
+//! steady-state-error offsets stay in their configured band, and the servo's transport delay and
+//! deadband: a delayed servo is the undelayed one fed the same commands later, a deadband ends a
+//! move short of its target and holds there, the servo memory carries both across a state reset,
+//! and drawing them per trajectory changes nothing else.
 
 use std::path::Path;
 
@@ -8,7 +11,9 @@ use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use twinfault_data::Condition;
 use twinfault_robot::{ChainSpec, RobotModel, ServoEncoding};
-use twinfault_twin::{ArmSim, JointState, SimParams, TrajectorySpec, TwinConfig, simulate};
+use twinfault_twin::{
+    ArmSim, JointState, ServoConfig, SimParams, TrajectorySpec, TwinConfig, simulate,
+};
 
 const URDF: &str = include_str!("../../../robots/armpi_fpv/armpi_fpv.urdf");
 
@@ -278,4 +283,154 @@ fn same_seed_gives_the_same_bits_at_one_and_two_threads() {
     }
     // Different trajectories do differ.
     assert_ne!(bits(&a[0].cmd), bits(&a[1].cmd));
+}
+
+fn params(robot: &RobotModel, servo: ServoConfig) -> SimParams {
+    let c = TwinConfig::default();
+    SimParams::nominal(robot, &servo, c.dt, c.solver_iterations, c.gravity)
+}
+
+/// Commands: a ramp of every diagnosed joint to a target over 0.4 s, then a hold.
+fn ramp_and_hold(steps: usize) -> Vec<Vec<f64>> {
+    let target = [0.6, -0.4, 0.5, -0.7, 0.0];
+    (0..steps)
+        .map(|k| {
+            let s = (k as f64 / 40.0).min(1.0);
+            target.iter().map(|t| t * s).collect()
+        })
+        .collect()
+}
+
+fn run(sim: &mut ArmSim, commands: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    commands
+        .iter()
+        .map(|u| {
+            sim.step(u);
+            sim.positions()
+        })
+        .collect()
+}
+
+#[test]
+fn a_delayed_servo_is_the_undelayed_one_fed_the_commands_later() {
+    let robot = armpi();
+    let q0 = [0.0; 5];
+    let commands = ramp_and_hold(150);
+    let delay = 4;
+    let delayed = ServoConfig {
+        delay_s: delay as f64 * 0.01,
+        ..ServoConfig::default()
+    };
+    let mut late = ArmSim::new(&robot, &params(&robot, delayed), &q0);
+    let got = run(&mut late, &commands);
+
+    let mut shifted = vec![q0.to_vec(); delay];
+    shifted.extend_from_slice(&commands[..commands.len() - delay]);
+    let mut plain = ArmSim::new(&robot, &params(&robot, ServoConfig::default()), &q0);
+    let want = run(&mut plain, &shifted);
+    assert_eq!(got, want, "the delay must be a pure shift of the commands");
+
+    let mut plain = ArmSim::new(&robot, &params(&robot, ServoConfig::default()), &q0);
+    let undelayed = run(&mut plain, &commands);
+    let lag = (undelayed[30][0] - got[30][0]).abs();
+    assert!(lag > 0.01, "a 40 ms delay must show mid-ramp: {lag} rad");
+}
+
+#[test]
+fn a_deadband_ends_a_move_short_of_its_target_and_holds_there() {
+    let robot = armpi();
+    let q0 = [0.0; 5];
+    let commands = ramp_and_hold(250);
+    let end = commands.last().unwrap().clone();
+    let band = 1.0_f64;
+    let with_band = ServoConfig {
+        deadband_deg: band,
+        ..ServoConfig::default()
+    };
+    let mut sim = ArmSim::new(&robot, &params(&robot, with_band), &q0);
+    let got = run(&mut sim, &commands);
+    let mut plain = ArmSim::new(&robot, &params(&robot, ServoConfig::default()), &q0);
+    let free = run(&mut plain, &commands);
+    for j in 0..4 {
+        // Without a band a joint ends at the target, up to its sag under gravity.
+        let sag = (free[249][j] - end[j]).to_degrees();
+        assert!(
+            sag.abs() < 0.5,
+            "joint {j}: without a band it ends {sag}° away"
+        );
+        // With it, short of where it would end (the joint approached from 0), within the band,
+        // and held still.
+        let short = (got[249][j] - free[249][j]).to_degrees() * end[j].signum();
+        assert!(
+            (-band - 0.1..-0.2).contains(&short),
+            "joint {j}: ended {short}° from the band-free end, not 0.2–{band}° short of it"
+        );
+        let drift = (got[249][j] - got[200][j]).to_degrees().abs();
+        assert!(drift < 0.05, "joint {j}: drifted {drift}° while held");
+    }
+}
+
+#[test]
+fn the_servo_memory_carries_the_delay_and_the_hold_across_a_state_reset() {
+    let robot = armpi();
+    let q0 = [0.0; 5];
+    let servo = ServoConfig {
+        delay_s: 0.05,
+        deadband_deg: 0.5,
+        ..ServoConfig::default()
+    };
+    let p = params(&robot, servo);
+    let commands = ramp_and_hold(120);
+    let mut sim = ArmSim::new(&robot, &p, &q0);
+    run(&mut sim, &commands[..20]);
+    let state = sim.state();
+    let memory = sim.servo_memory().clone();
+    assert!(memory.pending.iter().all(|p| p.len() == 5));
+    let rest = run(&mut sim, &commands[20..]);
+
+    // A fresh twin put into the same state and memory continues the same way (up to rapier's
+    // warm start, which does not carry over).
+    let mut restored = ArmSim::new(&robot, &p, &q0);
+    restored.set_state(&state);
+    restored.set_servo_memory(&memory);
+    let again = run(&mut restored, &commands[20..]);
+    // Without the memory the commands in transit are lost: the servo restarts from rest.
+    let mut forgetful = ArmSim::new(&robot, &p, &q0);
+    forgetful.set_state(&JointState {
+        q: state.q.clone(),
+        qd: state.qd.clone(),
+    });
+    let lost = run(&mut forgetful, &commands[20..]);
+    let gap = |a: &[Vec<f64>], b: &[Vec<f64>]| {
+        a.iter()
+            .zip(b)
+            .flat_map(|(x, y)| x.iter().zip(y).map(|(u, v)| (u - v).abs()))
+            .fold(0.0, f64::max)
+    };
+    assert!(gap(&rest, &again) < 1e-3, "{}", gap(&rest, &again));
+    assert!(gap(&rest, &lost) > 1e-2, "{}", gap(&rest, &lost));
+}
+
+#[test]
+fn drawing_the_servo_timing_per_trajectory_changes_nothing_else() {
+    let robot = armpi();
+    let spec = TrajectorySpec {
+        id: 3,
+        condition: Condition::Healthy,
+        seed: 77,
+    };
+    let base = TwinConfig::default();
+    let plain = simulate(&robot, &base, 4, &spec);
+    // Ranges that can only draw the defaults: the trajectory must be the same, bit for bit.
+    let mut zero = base.clone();
+    zero.randomization.deadband_deg = Some([0.0, 0.0]);
+    zero.randomization.delay_s = Some([0.0, 0.0]);
+    assert_eq!(simulate(&robot, &zero, 4, &spec), plain);
+    // Real ranges change the physics, not the commands.
+    let mut spread = base;
+    spread.randomization.deadband_deg = Some([0.2, 0.8]);
+    spread.randomization.delay_s = Some([0.02, 0.06]);
+    let other = simulate(&robot, &spread, 4, &spec);
+    assert_eq!(other.cmd, plain.cmd);
+    assert_ne!(other.pos, plain.pos);
 }
