@@ -92,10 +92,9 @@ pub fn import_real(
     exp: &Experiment,
     policy: GlitchPolicy,
 ) -> Result<Option<Dataset>, ExperimentError> {
-    let Some(real) = &exp.config.real else {
+    let Some(mut data) = import_recordings(exp, policy)? else {
         return Ok(None);
     };
-    let mut data = import_armpi(&real.recordings, &exp.robot, &real.layout, policy)?;
     let keep: Vec<u8> = real_conditions(exp)
         .iter()
         .map(|c| c.id(exp.diagnosed()))
@@ -103,6 +102,23 @@ pub fn import_real(
     data.trajectories.retain(|t| keep.contains(&t.label));
     data.refresh_counts();
     Ok(Some(data))
+}
+
+/// Imports every label of the experiment's real recordings, tested or not (`None` without a
+/// `[real]` section).
+pub fn import_recordings(
+    exp: &Experiment,
+    policy: GlitchPolicy,
+) -> Result<Option<Dataset>, ExperimentError> {
+    let Some(real) = &exp.config.real else {
+        return Ok(None);
+    };
+    Ok(Some(import_armpi(
+        &real.recordings,
+        &exp.robot,
+        &real.layout,
+        policy,
+    )?))
 }
 
 /// The labels tested on the real robot.

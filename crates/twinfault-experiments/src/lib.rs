@@ -14,6 +14,7 @@ pub mod models;
 pub mod report;
 pub mod results;
 pub mod runner;
+pub mod servo_fit;
 mod sweep;
 
 pub use config::{Experiment, ExperimentConfig};

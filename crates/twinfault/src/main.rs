@@ -110,6 +110,22 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Fit the servo's transport delay and deadband on the real runs the experiment does not
+    /// test on (e.g. paper.toml's labels 5-8), by replaying their commands in the twin.
+    FitServo {
+        /// The experiment configuration (its `[real]` section names the recordings and the
+        /// tested labels; only the other labels are used).
+        config: PathBuf,
+        /// Transport delays to try (s).
+        #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.1])]
+        delays: Vec<f64>,
+        /// Deadbands to try (degrees).
+        #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5])]
+        deadbands: Vec<f64>,
+        /// Output folder (default: `results/NAME-servo-fit`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Redraw every figure of a results folder from its saved files.
     Plot {
         /// `results/NAME`.
@@ -221,6 +237,12 @@ fn real_main() -> Result<()> {
             Ok(())
         }
         Command::Fidelity { config, out } => fidelity(&config, out),
+        Command::FitServo {
+            config,
+            delays,
+            deadbands,
+            out,
+        } => fit_servo(&config, &delays, &deadbands, out),
         Command::Plot { results } => {
             let files = twinfault_plot::plot_results(&results)?;
             for f in files {
@@ -335,6 +357,53 @@ fn generate(config: &Path, out: Option<PathBuf>, quiet: bool) -> Result<()> {
             out.display()
         );
     }
+    Ok(())
+}
+
+fn fit_servo(config: &Path, delays: &[f64], deadbands: &[f64], out: Option<PathBuf>) -> Result<()> {
+    let exp = ExperimentConfig::load(config)?;
+    let Some(real) = exp.config.real.as_ref() else {
+        bail!(
+            "{}: has no [real] section naming the recordings",
+            config.display()
+        );
+    };
+    let out = out
+        .unwrap_or_else(|| PathBuf::from("results").join(format!("{}-servo-fit", exp.config.name)));
+    let recordings = twinfault_experiments::datasets::import_recordings(&exp, real.glitches[0])?
+        .expect("checked above");
+    let fit = twinfault_experiments::servo_fit::fit_servo(
+        &exp,
+        &recordings.trajectories,
+        delays,
+        deadbands,
+    )?;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    twinfault_data::write_file_atomic(&out.join("servo_fit.csv"), fit.to_csv().as_bytes())?;
+    twinfault_experiments::results::write_json(&out.join("servo_fit.json"), &fit)?;
+    println!(
+        "{} held-out runs; motor-runs per motor {:?}",
+        fit.runs.len(),
+        fit.motor_runs
+    );
+    let show = |what: &str, i: usize| {
+        let r = &fit.rows[i];
+        println!(
+            "{what}: delay {} s, deadband {} deg: per motor {:?} deg, all {:.4} deg",
+            r.delay_s,
+            r.deadband_deg,
+            r.motor_deg
+                .iter()
+                .map(|v| format!("{v:.3}"))
+                .collect::<Vec<_>>(),
+            r.all_deg
+        );
+    };
+    show("best over all motors", fit.best);
+    for (j, &i) in fit.best_per_motor.iter().enumerate() {
+        show(&format!("best for motor {}", j + 1), i);
+    }
+    println!("{}", out.join("servo_fit.csv").display());
     Ok(())
 }
 
