@@ -205,6 +205,8 @@ pub(crate) struct Prepared {
     /// Healthy twin training-split trajectories the surrogate held out for early stopping: clean
     /// (no logging artifacts) and unseen by its weights.
     pub(crate) surrogate_validation: Vec<u32>,
+    /// How the surrogate's training ended (epochs run, best epoch, why it stopped, seconds).
+    pub(crate) surrogate_training: serde_json::Value,
     pub(crate) classifier: Option<(Classifier, ClassifierStageMeta)>,
     pub(crate) bank: BankModels,
     pub(crate) generate_meta: GenerateMeta,
@@ -471,6 +473,12 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
         twin,
         real,
         surrogate,
+        surrogate_training: serde_json::json!({
+            "epochs_run": report.epochs_run,
+            "best_epoch": report.best_epoch,
+            "stopped": report.stopped,
+            "seconds": report.seconds,
+        }),
         surrogate_validation: report.val_ids,
         classifier,
         bank,
@@ -1403,6 +1411,7 @@ pub(crate) fn evaluate_all(
         "step_only_f64_us": timing_step_f64.step_only_us,
         "hidden_size": step.hidden_size(),
         "layers": step.layers(),
+        "training": prepared.surrogate_training,
     });
     let twin_json = serde_json::json!({
         "generation": prepared.generate_meta,

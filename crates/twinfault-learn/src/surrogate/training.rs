@@ -218,7 +218,8 @@ pub fn train_surrogate(
             stopped = StopReason::EarlyStopping;
             break;
         }
-        if stats.elapsed_s > config.max_train_seconds {
+        // The limit stops what is left; after the last epoch nothing is.
+        if epoch < config.epochs && stats.elapsed_s > config.max_train_seconds {
             stopped = StopReason::TimeLimit;
             break;
         }
