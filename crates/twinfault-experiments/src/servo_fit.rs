@@ -27,7 +27,8 @@ pub struct ServoFitRow {
     pub delay_s: f64,
     /// Deadband (degrees).
     pub deadband_deg: f64,
-    /// Score per diagnosed motor (degrees; mean over that motor's runs).
+    /// Score per diagnosed motor (degrees; mean over that motor's runs, NaN for a motor that was
+    /// faulty in every held-out run).
     pub motor_deg: Vec<f64>,
     /// Score over all motor-runs (degrees).
     pub all_deg: f64,
@@ -44,8 +45,8 @@ pub struct ServoFit {
     pub rows: Vec<ServoFitRow>,
     /// Index into `rows` of the best score over all motor-runs.
     pub best: usize,
-    /// Index into `rows` of each motor's best score.
-    pub best_per_motor: Vec<usize>,
+    /// Index into `rows` of each motor's best score (`None` for a motor without runs).
+    pub best_per_motor: Vec<Option<usize>>,
 }
 
 /// The mean of the smallest [`KEPT_FRACTION`] of `errors` (consumed).
@@ -70,6 +71,13 @@ pub fn fit_servo(
         .iter()
         .filter(|t| !tested.contains(&t.label))
         .collect();
+    if let Some(empty) = held_out.iter().find(|t| t.steps() == 0) {
+        return Err(ExperimentError::invalid(
+            &exp.path,
+            "real.recordings",
+            format!("held-out run {} has no samples", empty.id),
+        ));
+    }
     if held_out.is_empty() {
         return Err(ExperimentError::invalid(
             &exp.path,
@@ -78,7 +86,7 @@ pub fn fit_servo(
              held out to fit the servo on",
         ));
     }
-    for (key, grid) in [("delay grid", delays_s), ("deadband grid", deadbands_deg)] {
+    for (key, grid) in [("delays_s", delays_s), ("deadbands_deg", deadbands_deg)] {
         if grid.is_empty() || grid.iter().any(|v| !v.is_finite() || *v < 0.0) {
             return Err(ExperimentError::invalid(
                 &exp.path,
@@ -104,7 +112,11 @@ pub fn fit_servo(
             twin.servo.delay_s = delay_s;
             twin.servo.deadband_deg = deadband_deg;
             twin.check().map_err(|e| {
-                ExperimentError::invalid(&exp.path, "twin.servo", format!("grid point: {e}"))
+                ExperimentError::invalid(
+                    &exp.path,
+                    "delays_s / deadbands_deg",
+                    format!("grid point ({delay_s} s, {deadband_deg}°): {e}"),
+                )
             })?;
             // Per run: (motor, score) of each motor that worked normally.
             let scores: Vec<Vec<(usize, f64)>> = held_out
@@ -134,18 +146,28 @@ pub fn fit_servo(
                 motor_deg: sum
                     .iter()
                     .zip(&motor_runs)
-                    .map(|(s, &c)| s / c.max(1) as f64)
+                    .map(|(s, &c)| if c == 0 { f64::NAN } else { s / c as f64 })
                     .collect(),
-                all_deg: total / count.max(1) as f64,
+                all_deg: if count == 0 {
+                    f64::NAN
+                } else {
+                    total / count as f64
+                },
             });
         }
     }
     let argmin = |key: &dyn Fn(&ServoFitRow) -> f64| {
         (0..rows.len())
+            .filter(|&i| key(&rows[i]).is_finite())
             .min_by(|&a, &b| key(&rows[a]).total_cmp(&key(&rows[b])))
-            .expect("the grids are not empty")
     };
-    let best = argmin(&|r| r.all_deg);
+    let best = argmin(&|r| r.all_deg).ok_or_else(|| {
+        ExperimentError::invalid(
+            &exp.path,
+            "real.labels",
+            "no held-out run has a motor that worked normally, or no grid point scored finite",
+        )
+    })?;
     let best_per_motor = (0..m).map(|j| argmin(&|r| r.motor_deg[j])).collect();
     Ok(ServoFit {
         runs: held_out.iter().map(|t| t.id).collect(),

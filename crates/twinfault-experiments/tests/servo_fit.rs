@@ -71,5 +71,9 @@ fn the_fit_recovers_known_servo_timing_from_held_out_runs_only() {
         "{err}"
     );
     let err = fit_servo(&exp, &runs, &[], &[0.0]).unwrap_err().to_string();
-    assert!(err.contains("delay grid"), "{err}");
+    assert!(err.contains("delays_s"), "{err}");
+    let err = fit_servo(&exp, &runs, &[0.0], &[f64::NAN])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("deadbands_deg"), "{err}");
 }

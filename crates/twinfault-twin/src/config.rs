@@ -58,10 +58,13 @@ pub struct ServoConfig {
     /// Transport delay (s): a command reaches the servo this long after it was sent (bus, servo
     /// firmware), rounded to whole samples (default: `0.0`).
     pub delay_s: f64,
-    /// Deadband (degrees): once the set-point has come to rest, the servo stops driving as soon as
-    /// the joint is within this angle of it and holds where it stopped, until the set-point moves
-    /// farther than this from the held angle — so a move ends short of its target, as the
-    /// ArmPi's bus servos do (default: `0.0`, no deadband).
+    /// Deadband (degrees): once the set-point has come to rest, as soon as the joint is within
+    /// this angle of it the servo takes the joint's angle as its target and holds it there
+    /// (stiffly, against gravity), until the set-point moves farther than this from the held
+    /// angle — so a move ends short of its target, as the ArmPi's bus servos do. The latch is
+    /// decided on the joint angle at the start of the step, so a transition of the twin jumps
+    /// where the angle crosses the band: finite-difference Jacobians (the physics bank) see that
+    /// jump at the end of a move (default: `0.0`, no deadband).
     pub deadband_deg: f64,
 }
 

@@ -51,7 +51,8 @@ pub fn plan(counts: &[(Condition, usize)], master_seed: u64) -> Vec<TrajectorySp
     specs
 }
 
-/// The randomized physical parameters of one trajectory.
+/// The randomized physical parameters of one trajectory (the servos' delay and deadband, where
+/// randomized, are drawn separately by [`spread_servo_timing`]).
 pub fn randomized_params<R: rand::Rng + ?Sized>(
     robot: &RobotModel,
     config: &TwinConfig,

@@ -369,13 +369,15 @@ impl ArmSim {
         }
     }
 
-    /// The servo set-points (rad): the rate-limited commands the PD laws act on. Together with
-    /// [`ArmSim::state`] they are the whole state of the twin.
+    /// The servo set-points (rad): the rate-limited commands the PD laws act on (part of
+    /// [`ArmSim::servo_memory`]).
     pub fn setpoints(&self) -> &[f64] {
         &self.servo.setpoint
     }
 
-    /// Overwrites the servo set-points (after [`ArmSim::set_state`], which resets them).
+    /// Overwrites the servo set-points (after [`ArmSim::set_state`], which resets them), leaving
+    /// the deadband holds and the commands in transit as they are; with a delay or a deadband,
+    /// [`ArmSim::set_servo_memory`] restores the whole servo state.
     pub fn set_setpoints(&mut self, setpoints: &[f64]) {
         self.servo.setpoint.copy_from_slice(setpoints);
     }
@@ -394,6 +396,7 @@ impl ArmSim {
     pub fn set_servo_memory(&mut self, memory: &ServoMemory) {
         assert_eq!(memory.setpoint.len(), self.dof(), "one set-point per joint");
         assert_eq!(memory.hold.len(), self.dof(), "one hold per joint");
+        assert_eq!(memory.pending.len(), self.dof(), "one queue per joint");
         for (p, &d) in memory.pending.iter().zip(&self.delay_steps) {
             assert_eq!(p.len(), d, "one command in transit per sample of delay");
         }

@@ -380,27 +380,37 @@ fn the_servo_memory_carries_the_delay_and_the_hold_across_a_state_reset() {
         ..ServoConfig::default()
     };
     let p = params(&robot, servo);
-    let commands = ramp_and_hold(120);
+    // A second move is sent from step 60 on; at the snapshot (step 64) the first move's end is
+    // still held in the deadband and the second one's first commands are in transit.
+    let mut commands = ramp_and_hold(60);
+    commands.extend((1..=60).map(|k| {
+        let s = (k as f64 / 10.0).min(1.0);
+        [0.6 - 0.5 * s, -0.4 + 0.3 * s, 0.5, -0.7 + 0.4 * s, 0.0].to_vec()
+    }));
     let mut sim = ArmSim::new(&robot, &p, &q0);
-    run(&mut sim, &commands[..20]);
+    run(&mut sim, &commands[..64]);
     let state = sim.state();
     let memory = sim.servo_memory().clone();
     assert!(memory.pending.iter().all(|p| p.len() == 5));
-    let rest = run(&mut sim, &commands[20..]);
+    assert!(
+        memory.hold[..4].iter().all(Option::is_some),
+        "the first move's end is held: {memory:?}"
+    );
+    let rest = run(&mut sim, &commands[64..]);
 
     // A fresh twin put into the same state and memory continues the same way (up to rapier's
     // warm start, which does not carry over).
     let mut restored = ArmSim::new(&robot, &p, &q0);
     restored.set_state(&state);
     restored.set_servo_memory(&memory);
-    let again = run(&mut restored, &commands[20..]);
+    let again = run(&mut restored, &commands[64..]);
     // Without the memory the commands in transit are lost: the servo restarts from rest.
     let mut forgetful = ArmSim::new(&robot, &p, &q0);
     forgetful.set_state(&JointState {
         q: state.q.clone(),
         qd: state.qd.clone(),
     });
-    let lost = run(&mut forgetful, &commands[20..]);
+    let lost = run(&mut forgetful, &commands[64..]);
     let gap = |a: &[Vec<f64>], b: &[Vec<f64>]| {
         a.iter()
             .zip(b)

@@ -361,6 +361,14 @@ fn generate(config: &Path, out: Option<PathBuf>, quiet: bool) -> Result<()> {
 }
 
 fn fit_servo(config: &Path, delays: &[f64], deadbands: &[f64], out: Option<PathBuf>) -> Result<()> {
+    for (flag, grid, hi, unit) in [
+        ("--delays", delays, 1.0, "s"),
+        ("--deadbands", deadbands, 20.0, "degrees"),
+    ] {
+        if let Some(v) = grid.iter().find(|v| !(0.0..=hi).contains(*v)) {
+            bail!("{flag}: {v} is outside [0, {hi}] {unit}");
+        }
+    }
     let exp = ExperimentConfig::load(config)?;
     let Some(real) = exp.config.real.as_ref() else {
         bail!(
@@ -400,8 +408,11 @@ fn fit_servo(config: &Path, delays: &[f64], deadbands: &[f64], out: Option<PathB
         );
     };
     show("best over all motors", fit.best);
-    for (j, &i) in fit.best_per_motor.iter().enumerate() {
-        show(&format!("best for motor {}", j + 1), i);
+    for (j, best) in fit.best_per_motor.iter().enumerate() {
+        match best {
+            Some(i) => show(&format!("best for motor {}", j + 1), *i),
+            None => println!("motor {}: faulty in every held-out run", j + 1),
+        }
     }
     println!("{}", out.join("servo_fit.csv").display());
     Ok(())
