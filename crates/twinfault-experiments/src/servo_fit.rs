@@ -86,12 +86,13 @@ pub fn fit_servo(
              held out to fit the servo on",
         ));
     }
+    // The values themselves are checked with the twin's own limits, per grid point below.
     for (key, grid) in [("delays_s", delays_s), ("deadbands_deg", deadbands_deg)] {
-        if grid.is_empty() || grid.iter().any(|v| !v.is_finite() || *v < 0.0) {
+        if grid.is_empty() {
             return Err(ExperimentError::invalid(
                 &exp.path,
                 key,
-                "expected a non-empty list of finite values >= 0",
+                "expected a non-empty list of values",
             ));
         }
     }

@@ -51,6 +51,15 @@ pub fn plan(counts: &[(Condition, usize)], master_seed: u64) -> Vec<TrajectorySp
     specs
 }
 
+/// A uniform draw from `[lo, hi]`, or `lo` (drawing nothing) when the range is empty.
+fn draw_in<R: rand::Rng + ?Sized>(rng: &mut R, [lo, hi]: [f64; 2]) -> f64 {
+    if hi > lo {
+        rng.random_range(lo..=hi)
+    } else {
+        lo
+    }
+}
+
 /// The randomized physical parameters of one trajectory (the servos' delay and deadband, where
 /// randomized, are drawn separately by [`spread_servo_timing`]).
 pub fn randomized_params<R: rand::Rng + ?Sized>(
@@ -66,21 +75,14 @@ pub fn randomized_params<R: rand::Rng + ?Sized>(
         config.gravity,
     );
     let r = &config.randomization;
-    let draw = |rng: &mut R, [lo, hi]: [f64; 2]| {
-        if hi > lo {
-            rng.random_range(lo..=hi)
-        } else {
-            lo
-        }
-    };
     for servo in &mut params.servos {
-        let g = draw(rng, r.servo_gain);
+        let g = draw_in(rng, r.servo_gain);
         servo.stiffness *= g;
         servo.damping *= g;
-        servo.max_torque *= draw(rng, r.max_torque);
+        servo.max_torque *= draw_in(rng, r.max_torque);
     }
     for s in &mut params.mass_scale {
-        *s = draw(rng, r.mass);
+        *s = draw_in(rng, r.mass);
     }
     params
 }
@@ -97,19 +99,12 @@ pub fn spread_servo_timing(randomization: &RandomizationConfig, params: &mut Sim
         return;
     }
     let mut rng = StdRng::seed_from_u64(trajectory_seed(seed, SERVO_TIMING_STREAM));
-    let mut draw = |[lo, hi]: [f64; 2]| {
-        if hi > lo {
-            rng.random_range(lo..=hi)
-        } else {
-            lo
-        }
-    };
     for servo in &mut params.servos {
         if let Some(range) = randomization.deadband_deg {
-            servo.deadband_deg = draw(range);
+            servo.deadband_deg = draw_in(&mut rng, range);
         }
         if let Some(range) = randomization.delay_s {
-            servo.delay_s = draw(range);
+            servo.delay_s = draw_in(&mut rng, range);
         }
     }
 }

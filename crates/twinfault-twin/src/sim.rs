@@ -276,18 +276,23 @@ impl ArmSim {
                     qd.push(0.0);
                 }
                 None => {
-                    let (mb, id) = self
-                        .world
-                        .multibody_joints
-                        .get(self.handles[i])
-                        .expect("arm joint");
-                    let link = mb.link(id).expect("arm link");
+                    let (mb, link) = self.joint_link(i);
                     q.push(link.joint.coords()[ANG_X] as f64);
                     qd.push(mb.joint_velocity(link)[0] as f64);
                 }
             }
         }
         JointState { q, qd }
+    }
+
+    /// The multibody and link of actuated joint `i`.
+    fn joint_link(&self, i: usize) -> (&Multibody, &MultibodyLink) {
+        let (mb, id) = self
+            .world
+            .multibody_joints
+            .get(self.handles[i])
+            .expect("arm joint");
+        (mb, mb.link(id).expect("arm link"))
     }
 
     /// The current joint angles (rad).
@@ -419,12 +424,6 @@ impl ArmSim {
     /// If `command` does not have one entry per actuated joint.
     pub fn step(&mut self, command: &[f64]) {
         assert_eq!(command.len(), self.dof(), "one command per actuated joint");
-        let deadbands = self.params.servos.iter().any(|s| s.deadband_deg > 0.0);
-        let q = if deadbands {
-            self.positions()
-        } else {
-            Vec::new()
-        };
         for (i, &sent) in command.iter().enumerate() {
             let command = if self.delay_steps[i] == 0 {
                 sent
@@ -449,9 +448,12 @@ impl ArmSim {
                     Some(held) if (setpoint - held).abs() <= band => held,
                     _ => {
                         let at_rest = (setpoint - previous).abs() <= SETPOINT_REST;
-                        if at_rest && (setpoint - q[i]).abs() <= band {
-                            self.servo.hold[i] = Some(q[i]);
-                            q[i]
+                        // Motor targets do not move the joints: this is the angle at the start
+                        // of the step.
+                        let q = self.joint_link(i).1.joint.coords()[ANG_X] as f64;
+                        if at_rest && (setpoint - q).abs() <= band {
+                            self.servo.hold[i] = Some(q);
+                            q
                         } else {
                             self.servo.hold[i] = None;
                             setpoint

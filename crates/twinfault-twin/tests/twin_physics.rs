@@ -431,10 +431,11 @@ fn drawing_the_servo_timing_per_trajectory_changes_nothing_else() {
     };
     let base = TwinConfig::default();
     let plain = simulate(&robot, &base, 4, &spec);
-    // Ranges that can only draw the defaults: the trajectory must be the same, bit for bit.
+    // Delays drawn from [0, 4 ms] all round to 0 samples: the draws happen, but change nothing
+    // physical, so the trajectory must be the same, bit for bit.
     let mut zero = base.clone();
     zero.randomization.deadband_deg = Some([0.0, 0.0]);
-    zero.randomization.delay_s = Some([0.0, 0.0]);
+    zero.randomization.delay_s = Some([0.0, 0.004]);
     assert_eq!(simulate(&robot, &zero, 4, &spec), plain);
     // Real ranges change the physics, not the commands.
     let mut spread = base;
