@@ -14,6 +14,8 @@
 //!   observers against the nominal one), RMSE decision, MMAE mode probabilities ([`mmae`]);
 //!   [`OnlineBank`] does the same sample by sample.
 //! - [`calibrate()`]: thresholds for a target false-alarm rate from healthy trajectories.
+//! - [`ProfiledModel`]: counts and times a model's transitions inside a bank, to tell the
+//!   model's share of the bank's time from the filters'.
 //!
 //! ```
 //! use nalgebra::DMatrix;
@@ -90,6 +92,7 @@ pub mod mmae;
 mod model;
 mod modes;
 mod online;
+mod profile;
 
 pub use bank::{
     AugmentedConfig, BankConfig, DecisionRule, Diagnosis, IsolationConfig, NominalStatistics,
@@ -106,3 +109,4 @@ pub use mmae::{MmaeConfig, ModeProbabilities};
 pub use model::{DynamicsModel, ModelDims, TransitionRequest};
 pub use modes::{HoldValue, Mode};
 pub use online::{Event, OnlineBank};
+pub use profile::{ModelProfile, ProfiledModel};

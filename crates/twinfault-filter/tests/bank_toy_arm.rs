@@ -12,7 +12,7 @@ use rand::RngExt;
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, Covariance, DecisionRule, DetectionStatistic,
     Diagnosis, DynamicsModel, Ekf, EkfConfig, Event, FilterError, HoldValue, JacobianConfig, Mode,
-    ObserverBank, OnlineBank, TransitionRequest, calibrate,
+    ObserverBank, OnlineBank, ProfiledModel, TransitionRequest, calibrate,
 };
 
 const STEPS: usize = 300;
@@ -876,4 +876,47 @@ fn stuck_observers_equal_their_own_filter_run_from_the_start() {
         late_onsets > 5,
         "too few onsets after step 0 to test the shared start"
     );
+}
+
+#[test]
+fn profiled_model_counts_every_observer_step_and_changes_no_bit() {
+    let cfg = calibrated(base_config(BankConfig::standard_modes(3), estimate_hold()));
+    let mut plain = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
+    let mut one_by_one = ObserverBank::new(ProfiledModel::new(ServoArm::new(true)), &cfg).unwrap();
+    let batched_arm = BatchedArm {
+        inner: ServoArm::new(true),
+        batches: 0,
+    };
+    let mut batched = ObserverBank::new(ProfiledModel::new(batched_arm), &cfg).unwrap();
+    let mut differences =
+        ObserverBank::new(ProfiledModel::new(ServoArm::new(false)), &cfg).unwrap();
+    let (mut expected, mut healthy) = (0, 0);
+    for t in fixture().test.iter().step_by(4) {
+        let a = plain.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        assert!(one_by_one.diagnose(&t.x0, &t.u, &t.z).unwrap() == a);
+        assert!(batched.diagnose(&t.x0, &t.u, &t.z).unwrap() == a);
+        differences.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        // The nominal observer steps through the whole trajectory; each stuck observer takes
+        // over from it at the onset estimate (step 0 when nothing was detected) and runs to
+        // the end.
+        let onset = a.onset_estimate.unwrap_or(0);
+        healthy += usize::from(a.onset_estimate.is_none());
+        expected += STEPS + 3 * (STEPS - onset);
+    }
+    assert!(
+        healthy > 0 && healthy < 25,
+        "both kinds of runs are counted"
+    );
+    let p = one_by_one.model().profile();
+    assert_eq!(
+        (p.jacobians, p.transitions, p.batches),
+        (expected as u64, 0, 0)
+    );
+    assert!(p.seconds > 0.0);
+    let b = batched.model().profile();
+    assert!(b.batches > 0 && b.batched_requests > b.batches, "{b:?}");
+    assert_eq!(b.jacobian_steps(), p.jacobian_steps());
+    // Forward differences: one transition at the estimate and one per state component.
+    let f = differences.model().profile();
+    assert_eq!((f.jacobians, f.transitions), (0, 4 * p.jacobians));
 }

@@ -9,6 +9,7 @@ use twinfault_data::{Dataset, GlitchPolicy, RecordingLayout, Summary, import_arm
 use twinfault_experiments::cache::StageOutcome;
 use twinfault_experiments::diagnose::BankChoice;
 use twinfault_experiments::{ExperimentConfig, RunOptions, Stage};
+use twinfault_filter::{ModelProfile, ProfiledModel};
 use twinfault_robot::{ChainSpec, RobotModel};
 
 /// Model-based failure diagnosis of robot arms: a digital failure twin (rapier), an LSTM
@@ -143,6 +144,9 @@ enum Command {
         /// Real runs to time (spread over the labels).
         #[arg(long, default_value_t = 10)]
         trajectories: usize,
+        /// Times each bank is run over them; the median round is reported, with the range.
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+        rounds: u32,
     },
     /// Benchmark the twin: generate a dataset in memory and print the real-time factor.
     BenchTwin {
@@ -255,7 +259,8 @@ fn real_main() -> Result<()> {
             config,
             runs_dir,
             trajectories,
-        } => bench_bank(&config, &runs_dir, trajectories),
+            rounds,
+        } => bench_bank(&config, &runs_dir, trajectories, rounds),
     }
 }
 
@@ -481,7 +486,39 @@ fn bench_twin(config: &Path, per_label: Option<usize>) -> Result<()> {
     Ok(())
 }
 
-fn bench_bank(config: &Path, runs_dir: &Path, count: usize) -> Result<()> {
+/// Prints how many model calls a bank made per trajectory and their share of its time; returns
+/// the model's seconds per trajectory. `bank_seconds` is the bank's own time per trajectory,
+/// measured without the profiler.
+fn print_model_share(what: &str, p: &ModelProfile, trajectories: usize, bank_seconds: f64) -> f64 {
+    let per = |v: u64| v as f64 / trajectories as f64;
+    let seconds = p.seconds / trajectories as f64;
+    let mut calls = Vec::new();
+    if p.jacobians > 0 {
+        calls.push(format!("{:.0} single calls", per(p.jacobians)));
+    }
+    if p.batches > 0 {
+        calls.push(format!(
+            "{:.0} batches of {:.1}",
+            per(p.batches),
+            p.batched_requests as f64 / p.batches as f64
+        ));
+    }
+    if p.transitions > 0 {
+        calls.push(format!(
+            "{:.0} transitions (finite differences included)",
+            per(p.transitions)
+        ));
+    }
+    println!(
+        "  of which {what}: {:.2} ms ({:.0} %), {} per trajectory",
+        seconds * 1e3,
+        100.0 * seconds / bank_seconds,
+        calls.join(", ")
+    );
+    seconds
+}
+
+fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u32) -> Result<()> {
     use twinfault_experiments::evaluate::{PhysicsInput, SurrogateInput, run_bank};
     use twinfault_experiments::models::{PhysicsModel, SurrogateModel};
     use twinfault_experiments::runner::{BANK_FILE, BankModels, SURROGATE_DIR};
@@ -507,39 +544,76 @@ fn bench_bank(config: &Path, runs_dir: &Path, count: usize) -> Result<()> {
     let chosen: Vec<&twinfault_data::Trajectory> =
         real.trajectories.iter().step_by(step).take(count).collect();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    let time = |f: &dyn Fn() -> Result<()>| -> Result<f64> {
-        let start = Instant::now();
-        f()?;
-        Ok(start.elapsed().as_secs_f64() / chosen.len() as f64)
+    // Seconds per trajectory of the median round, and the fastest and slowest round.
+    let time = |f: &dyn Fn() -> Result<()>| -> Result<(f64, f64, f64)> {
+        let mut per_round = (0..rounds)
+            .map(|_| {
+                let start = Instant::now();
+                f()?;
+                Ok(start.elapsed().as_secs_f64() / chosen.len() as f64)
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        per_round.sort_by(f64::total_cmp);
+        let last = per_round.len() - 1;
+        Ok((per_round[last / 2], per_round[0], per_round[last]))
     };
     let model = SurrogateModel::new(surrogate.to_step(twinfault_learn::Precision::F32));
     let input = SurrogateInput { diagnosed: m };
-    let surrogate_s = pool.install(|| {
+    let (surrogate_s, low, high) = pool.install(|| {
         time(&|| {
             run_bank(&model, &input, &bank.standard, m, &chosen, &|| {})?;
             Ok(())
         })
     })?;
     println!(
-        "surrogate bank ({} observers): {:.2} ms per 1000-step trajectory on one core",
+        "surrogate bank ({} observers): {:.2} ms per 1000-step trajectory on one core \
+         (median of {rounds} rounds, {:.2}-{:.2})",
         bank.standard.modes.len(),
-        surrogate_s * 1e3
+        surrogate_s * 1e3,
+        low * 1e3,
+        high * 1e3
     );
+    // Again with the model's calls timed: the part of the bank that is the model itself.
+    let profiled = ProfiledModel::new(model);
+    let surrogate_model_s = pool.install(|| {
+        run_bank(&profiled, &input, &bank.standard, m, &chosen, &|| {})?;
+        anyhow::Ok(print_model_share(
+            "the surrogate step + Jacobian",
+            &profiled.profile(),
+            chosen.len(),
+            surrogate_s,
+        ))
+    })?;
     if let Some(cfg) = &bank.physics {
         let physics = PhysicsModel::new(&exp.robot, &exp.config.twin, m);
         let input = PhysicsInput { diagnosed: m };
-        let physics_s = pool.install(|| {
+        let (physics_s, low, high) = pool.install(|| {
             time(&|| {
                 run_bank(&physics, &input, cfg, m, &chosen, &|| {})?;
                 Ok(())
             })
         })?;
         println!(
-            "physics-twin bank ({} observers): {:.1} ms per trajectory on one core",
+            "physics-twin bank ({} observers): {:.1} ms per trajectory on one core \
+             (median of {rounds} rounds, {:.1}-{:.1})",
             cfg.modes.len(),
-            physics_s * 1e3
+            physics_s * 1e3,
+            low * 1e3,
+            high * 1e3
         );
+        let profiled = ProfiledModel::new(physics);
+        pool.install(|| {
+            run_bank(&profiled, &input, cfg, m, &chosen, &|| {})?;
+            let p = profiled.profile();
+            print_model_share("the twin's transitions", &p, chosen.len(), physics_s);
+            anyhow::Ok(())
+        })?;
         println!("ratio physics / surrogate: {:.0}x", physics_s / surrogate_s);
+        println!(
+            "ratio physics bank / the surrogate's calls alone: {:.0}x (the most any speed-up of \
+             the filters around the surrogate could give)",
+            physics_s / surrogate_model_s
+        );
     }
     Ok(())
 }
