@@ -21,7 +21,8 @@ pub struct ModelProfile {
     pub batches: u64,
     /// Requests served by those batches.
     pub batched_requests: u64,
-    /// Seconds spent inside all of these calls.
+    /// Seconds spent inside the calls counted above (a Jacobian or batch call the model did not
+    /// answer is neither counted nor timed).
     pub seconds: f64,
 }
 
@@ -40,6 +41,15 @@ struct Counters {
     batches: AtomicU64,
     batched_requests: AtomicU64,
     nanos: AtomicU64,
+}
+
+impl Counters {
+    /// Adds the time elapsed since `start` to the total, and `by` to `count`.
+    fn record(&self, start: Instant, count: &AtomicU64, by: u64) {
+        let nanos = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        self.nanos.fetch_add(nanos, Ordering::Relaxed);
+        count.fetch_add(by, Ordering::Relaxed);
+    }
 }
 
 /// A model adapter that leaves every result as the wrapped model computes it and records how
@@ -79,15 +89,6 @@ impl<M> ProfiledModel<M> {
     /// The wrapped model.
     pub fn inner(&self) -> &M {
         &self.inner
-    }
-}
-
-impl Counters {
-    /// Adds the time since `start` and `by` to `count`.
-    fn record(&self, start: Instant, count: &AtomicU64, by: u64) {
-        let nanos = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
-        self.nanos.fetch_add(nanos, Ordering::Relaxed);
-        count.fetch_add(by, Ordering::Relaxed);
     }
 }
 

@@ -890,21 +890,22 @@ fn profiled_model_counts_every_observer_step_and_changes_no_bit() {
     let mut batched = ObserverBank::new(ProfiledModel::new(batched_arm), &cfg).unwrap();
     let mut differences =
         ObserverBank::new(ProfiledModel::new(ServoArm::new(false)), &cfg).unwrap();
-    let (mut expected, mut healthy) = (0, 0);
+    // The nominal observer steps through the whole trajectory; each stuck observer takes over
+    // from it at the onset estimate (step 0 when nothing was detected) and runs to the end.
+    let observer_steps = |d: &Diagnosis| STEPS + 3 * (STEPS - d.onset_estimate.unwrap_or(0));
+    let (mut expected, mut expected_fd, mut runs, mut healthy) = (0, 0, 0, 0);
     for t in fixture().test.iter().step_by(4) {
         let a = plain.diagnose(&t.x0, &t.u, &t.z).unwrap();
-        assert!(one_by_one.diagnose(&t.x0, &t.u, &t.z).unwrap() == a);
-        assert!(batched.diagnose(&t.x0, &t.u, &t.z).unwrap() == a);
-        differences.diagnose(&t.x0, &t.u, &t.z).unwrap();
-        // The nominal observer steps through the whole trajectory; each stuck observer takes
-        // over from it at the onset estimate (step 0 when nothing was detected) and runs to
-        // the end.
-        let onset = a.onset_estimate.unwrap_or(0);
+        assert_eq!(one_by_one.diagnose(&t.x0, &t.u, &t.z).unwrap(), a);
+        assert_eq!(batched.diagnose(&t.x0, &t.u, &t.z).unwrap(), a);
+        let fd = differences.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        expected += observer_steps(&a);
+        expected_fd += observer_steps(&fd);
+        runs += 1;
         healthy += usize::from(a.onset_estimate.is_none());
-        expected += STEPS + 3 * (STEPS - onset);
     }
     assert!(
-        healthy > 0 && healthy < 25,
+        healthy > 0 && healthy < runs,
         "both kinds of runs are counted"
     );
     let p = one_by_one.model().profile();
@@ -918,5 +919,5 @@ fn profiled_model_counts_every_observer_step_and_changes_no_bit() {
     assert_eq!(b.jacobian_steps(), p.jacobian_steps());
     // Forward differences: one transition at the estimate and one per state component.
     let f = differences.model().profile();
-    assert_eq!((f.jacobians, f.transitions), (0, 4 * p.jacobians));
+    assert_eq!((f.jacobians, f.transitions), (0, 4 * expected_fd as u64));
 }

@@ -144,7 +144,8 @@ enum Command {
         /// Real runs to time (spread over the labels).
         #[arg(long, default_value_t = 10)]
         trajectories: usize,
-        /// Times each bank is run over them; the median round is reported, with the range.
+        /// Times each bank is run over them; the median of the rounds is reported, with the
+        /// range.
         #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
         rounds: u32,
     },
@@ -539,12 +540,24 @@ fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u32) -> Resu
             config.display()
         );
     };
+    if count == 0 || real.trajectories.is_empty() {
+        bail!(
+            "--trajectories {count}: expected at least 1 real run to time ({} imported)",
+            real.trajectories.len()
+        );
+    }
     let m = exp.diagnosed();
-    let step = (real.trajectories.len() / count.max(1)).max(1);
+    let step = (real.trajectories.len() / count).max(1);
     let chosen: Vec<&twinfault_data::Trajectory> =
         real.trajectories.iter().step_by(step).take(count).collect();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    // Seconds per trajectory of the median round, and the fastest and slowest round.
+    // Seconds per trajectory: the median round (the mean of the middle two for an even count),
+    // the fastest and the slowest.
+    let of_rounds = if rounds == 1 {
+        "1 round".to_string()
+    } else {
+        format!("median of {rounds} rounds")
+    };
     let time = |f: &dyn Fn() -> Result<()>| -> Result<(f64, f64, f64)> {
         let mut per_round = (0..rounds)
             .map(|_| {
@@ -554,8 +567,9 @@ fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u32) -> Resu
             })
             .collect::<Result<Vec<f64>>>()?;
         per_round.sort_by(f64::total_cmp);
-        let last = per_round.len() - 1;
-        Ok((per_round[last / 2], per_round[0], per_round[last]))
+        let (n, last) = (per_round.len(), per_round.len() - 1);
+        let median = (per_round[(n - 1) / 2] + per_round[n / 2]) / 2.0;
+        Ok((median, per_round[0], per_round[last]))
     };
     let model = SurrogateModel::new(surrogate.to_step(twinfault_learn::Precision::F32));
     let input = SurrogateInput { diagnosed: m };
@@ -567,7 +581,7 @@ fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u32) -> Resu
     })?;
     println!(
         "surrogate bank ({} observers): {:.2} ms per 1000-step trajectory on one core \
-         (median of {rounds} rounds, {:.2}-{:.2})",
+         ({of_rounds}, {:.2}-{:.2})",
         bank.standard.modes.len(),
         surrogate_s * 1e3,
         low * 1e3,
@@ -595,7 +609,7 @@ fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u32) -> Resu
         })?;
         println!(
             "physics-twin bank ({} observers): {:.1} ms per trajectory on one core \
-             (median of {rounds} rounds, {:.1}-{:.1})",
+             ({of_rounds}, {:.1}-{:.1})",
             cfg.modes.len(),
             physics_s * 1e3,
             low * 1e3,
