@@ -96,14 +96,12 @@ pub fn fit_servo(
             ));
         }
     }
+    // Motor j (0-based) worked normally in run t.
+    let works = |t: &Trajectory, j: usize| t.fault_motor.map(usize::from) != Some(j + 1);
     let motor_runs: Vec<usize> = (0..m)
-        .map(|j| {
-            held_out
-                .iter()
-                .filter(|t| t.fault_motor.map(usize::from) != Some(j + 1))
-                .count()
-        })
+        .map(|j| held_out.iter().filter(|t| works(t, j)).count())
         .collect();
+    let count: usize = motor_runs.iter().sum();
     let mut rows = Vec::new();
     for &delay_s in delays_s {
         for &deadband_deg in deadbands_deg {
@@ -125,7 +123,7 @@ pub fn fit_servo(
                 .map(|tr| {
                     let pos = replay(&exp.robot, &twin, &tr.cmd, tr.pos_at(0));
                     (0..m)
-                        .filter(|&j| tr.fault_motor.map(usize::from) != Some(j + 1))
+                        .filter(|&j| works(tr, j))
                         .map(|j| {
                             let errors = (0..tr.steps())
                                 .map(|k| (pos[k * n + j] - tr.pos_at(k)[j]).abs().to_degrees())
@@ -140,7 +138,6 @@ pub fn fit_servo(
                 sum[*j] += s;
             }
             let total: f64 = sum.iter().sum();
-            let count: usize = motor_runs.iter().sum();
             rows.push(ServoFitRow {
                 delay_s,
                 deadband_deg,

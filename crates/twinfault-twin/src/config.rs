@@ -83,6 +83,12 @@ impl Default for ServoConfig {
 }
 
 impl ServoConfig {
+    /// The largest transport delay a servo may have (s), here and in `randomization.delay_s`.
+    pub const MAX_DELAY_S: f64 = 1.0;
+    /// The largest deadband a servo may have (degrees), here and in
+    /// `randomization.deadband_deg`.
+    pub const MAX_DEADBAND_DEG: f64 = 20.0;
+
     /// Validates the values.
     pub fn check(&self, prefix: &str) -> Result<(), TwinError> {
         check_range(
@@ -120,12 +126,18 @@ impl ServoConfig {
             1e3,
             "1/s",
         )?;
-        check_range(&format!("{prefix}.delay_s"), self.delay_s, 0.0, 1.0, "s")?;
+        check_range(
+            &format!("{prefix}.delay_s"),
+            self.delay_s,
+            0.0,
+            Self::MAX_DELAY_S,
+            "s",
+        )?;
         check_range(
             &format!("{prefix}.deadband_deg"),
             self.deadband_deg,
             0.0,
-            20.0,
+            Self::MAX_DEADBAND_DEG,
             "degrees",
         )
     }
@@ -439,10 +451,12 @@ impl RandomizationConfig {
         )?;
         check_pair("randomization.mass", self.mass, 0.01, 100.0, "factor")?;
         if let Some(range) = self.deadband_deg {
-            check_pair("randomization.deadband_deg", range, 0.0, 20.0, "degrees")?;
+            let hi = ServoConfig::MAX_DEADBAND_DEG;
+            check_pair("randomization.deadband_deg", range, 0.0, hi, "degrees")?;
         }
         if let Some(range) = self.delay_s {
-            check_pair("randomization.delay_s", range, 0.0, 1.0, "s")?;
+            let hi = ServoConfig::MAX_DELAY_S;
+            check_pair("randomization.delay_s", range, 0.0, hi, "s")?;
         }
         Ok(())
     }

@@ -367,9 +367,16 @@ fn generate(config: &Path, out: Option<PathBuf>, quiet: bool) -> Result<()> {
 }
 
 fn fit_servo(config: &Path, delays: &[f64], deadbands: &[f64], out: Option<PathBuf>) -> Result<()> {
+    use twinfault_twin::ServoConfig;
+    // The twin's own limits, checked here to name the flag.
     for (flag, grid, hi, unit) in [
-        ("--delays", delays, 1.0, "s"),
-        ("--deadbands", deadbands, 20.0, "degrees"),
+        ("--delays", delays, ServoConfig::MAX_DELAY_S, "s"),
+        (
+            "--deadbands",
+            deadbands,
+            ServoConfig::MAX_DEADBAND_DEG,
+            "degrees",
+        ),
     ] {
         if let Some(v) = grid.iter().find(|v| !(0.0..=hi).contains(*v)) {
             bail!("{flag}: {v} is outside [0, {hi}] {unit}");
