@@ -58,10 +58,12 @@ pub struct RecordingLayout {
     /// Length of one run's trajectory (s) (default: `10.0`).
     pub run_length_s: f64,
     /// Grid time step (s); `run_length_s / dt_s` must be a whole number of steps
-    /// (default: `0.01`).
+    /// (default: `0.01`). [`GlitchPolicy::Group`] keeps the number of steps but spreads them over
+    /// the whole run, step `run_length_s / (steps - 1)` (see there).
     pub dt_s: f64,
     /// Grid step (0-based) from which a stuck label's motor is frozen at its value there
-    /// (default: `50`, i.e. t = 0.50 s).
+    /// (default: `50`, i.e. t = 0.50 s). [`GlitchPolicy::Group`] reads it as the group's MATLAB
+    /// 1-based index and freezes from 0-based step `freeze_step - 1` (see there).
     pub freeze_step: usize,
     /// Servo units to radians, and the valid reading range (default: the Hiwonder bus servo,
     /// `rad = (120 - 0.24 u)°`, valid 0..1000).
@@ -230,7 +232,8 @@ impl RecordingLayout {
     }
 }
 
-/// What to do with position readings outside the servo's valid range (glitches such as `-32441`).
+/// What to do with position readings outside the servo's valid range (glitches such as `-32441`),
+/// and with that, whose sampling to follow.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GlitchPolicy {
@@ -238,9 +241,34 @@ pub enum GlitchPolicy {
     /// valid neighbours. This is the physically sensible choice and the default.
     #[default]
     Drop,
-    /// The research group's processing: interpolate through the invalid readings, then clamp to
-    /// the valid range, so a joint jumps to ±120° for about 0.2 s around each glitch. Their
-    /// published real-robot numbers were measured on such data; use this to compare like for like.
+    /// The research group's processing, exactly: interpolate through the invalid readings, then
+    /// clamp to the valid range, so a joint jumps to ±120° for about 0.2 s around each glitch.
+    /// Their published real-robot numbers were measured on such data; use this to compare like
+    /// for like.
+    ///
+    /// Two more conventions of theirs come with it, both different from [`GlitchPolicy::Drop`]:
+    ///
+    /// - **The grid** is MATLAB's `linspace(start, start + run_length_s, steps)`: `steps` points
+    ///   from the run's start to `run_length_s` after it *inclusive*, so the step is
+    ///   `run_length_s / (steps - 1)` (10/999 s ≈ 0.01001 s by default, not 0.01 s; the last
+    ///   point lies at 10.00 s, 10 ms later than [`GlitchPolicy::Drop`]'s). Commands and
+    ///   positions are sampled on it, [`Trajectory::t`] holds these times and the manifest's `dt`
+    ///   is this step.
+    /// - **The freeze** of a stuck label: [`RecordingLayout::freeze_step`] is their 1-based
+    ///   MATLAB index, so the motor is frozen from 0-based step `freeze_step - 1` (step 49, at
+    ///   49 · 10/999 s ≈ 0.4905 s, by default) to the end, at the value there: the position
+    ///   interpolated onto that grid (through glitches and clamped, as above), not a raw 10 Hz
+    ///   sample. `fault_onset_s` is the time of that step.
+    ///
+    /// How this was found: their processed test files (`RobotPdMDataset_Testing`, ten of them
+    /// under `crates/twinfault-data/tests/data/group_processed/`) match the 0.01 s grid with
+    /// the freeze at step 50 only to medians of 0.04–0.05 mm on healthy runs and 0.17–4.6 mm on
+    /// stuck runs. Fitting the stuck joint to their realized end-effector after the freeze gave
+    /// frozen values at about 0.4905 s after the start in all eight stuck files (step 49 of the
+    /// 0.01 s grid alone leaves 0.26 mm in `motor_2_stuck_run8`, where the motor moves at
+    /// 530 units/s then), which is step 49 of the `linspace` grid. With both, every step of all
+    /// ten files (realized and commanded end-effector, glitch spikes included) agrees to under
+    /// 1e-6 mm, the rounding of their files; `tests/armpi_group_processed.rs` checks it.
     Group,
 }
 
@@ -250,6 +278,53 @@ impl GlitchPolicy {
         match self {
             GlitchPolicy::Drop => "drop",
             GlitchPolicy::Group => "group",
+        }
+    }
+}
+
+/// How a run is processed: the glitch policy, and with it the grid step and the step from which a
+/// stuck motor is frozen.
+#[derive(Debug, Clone, Copy)]
+struct Sampling {
+    glitches: GlitchPolicy,
+    /// Time between grid points (s).
+    step_s: f64,
+    /// 0-based grid step from which a stuck motor holds its value there.
+    freeze_step: usize,
+}
+
+impl Sampling {
+    /// The sampling of `glitches` for a layout that passed [`RecordingLayout::check`].
+    fn of(layout: &RecordingLayout, glitches: GlitchPolicy) -> Result<Self, DataError> {
+        match glitches {
+            GlitchPolicy::Drop => Ok(Self {
+                glitches,
+                step_s: layout.dt_s,
+                freeze_step: layout.freeze_step,
+            }),
+            GlitchPolicy::Group => {
+                let steps = layout.steps();
+                if layout.freeze_step == 0 {
+                    return Err(DataError::Layout {
+                        field: "freeze_step",
+                        problem: "the group policy reads it as a 1-based MATLAB index, so it \
+                                  must be at least 1"
+                            .into(),
+                    });
+                }
+                let freeze_step = layout.freeze_step - 1;
+                // MATLAB's linspace(0, run_length_s, steps); one point has no step.
+                let step_s = if steps > 1 {
+                    layout.run_length_s / (steps - 1) as f64
+                } else {
+                    layout.dt_s
+                };
+                Ok(Self {
+                    glitches,
+                    step_s,
+                    freeze_step,
+                })
+            }
         }
     }
 }
@@ -290,7 +365,8 @@ impl FromStr for GlitchPolicy {
 ///
 /// 1. The time origin is the earliest timestamp of the folder's three files. A run starts at the
 ///    last position sample strictly before its first movement command and lasts
-///    [`RecordingLayout::run_length_s`]; the grid is `start + k dt`, `k = 0 .. steps`.
+///    [`RecordingLayout::run_length_s`]; the grid is `start + k dt`, `k = 0 .. steps`
+///    (the group's `linspace` grid under [`GlitchPolicy::Group`], `dt = run_length_s / (steps - 1)`).
 /// 2. The command of each motor is the piecewise-linear curve through (send time, position
 ///    before the first command) and (send time + duration, target) for the first movement, then
 ///    (send time, previous target) and (send time + duration, new target) for each later one,
@@ -305,14 +381,15 @@ impl FromStr for GlitchPolicy {
 ///    with [`RecordingLayout::motor_columns`].
 /// 5. Stuck labels (`1..=n` for `n` diagnosed motors) were not physical in the group's data: the
 ///    stuck motor's position is frozen at its value at step [`RecordingLayout::freeze_step`] from
-///    there to the end (the manifest says `faults_post_hoc: true`). Steady-state-error labels
+///    there to the end (step `freeze_step - 1`, their MATLAB index, under
+///    [`GlitchPolicy::Group`]; the manifest says `faults_post_hoc: true`). Steady-state-error labels
 ///    (`n+1..=2n`) are as recorded; their fault is present from the start (onset 0 s).
 /// 6. The end-effector position is the robot's forward kinematics of the (possibly frozen)
 ///    positions.
 ///
 /// Trajectory ids are `label * 10 + run` (run 0-based, in command-file order) for up to ten runs
 /// per label; with more runs the multiplier is the next power of ten (100, 1000, ...).
-/// [`Trajectory::t`] is the time since the run's start (`k dt`); `seed` is 0.
+/// [`Trajectory::t`] is the time since the run's start (`k dt`, the manifest's `dt`); `seed` is 0.
 ///
 /// ```no_run
 /// use std::path::Path;
@@ -342,7 +419,8 @@ impl FromStr for GlitchPolicy {
 /// cell, timestamps not increasing, command and duration files that disagree, a run with too few
 /// command rows, a movement target outside the servo range, a negative duration, a move that
 /// has not ended when the next command is sent, a run with no position sample before its first
-/// command, and a run with no valid position reading of some motor.
+/// command, and a run with no valid position reading of some motor. [`GlitchPolicy::Group`] also
+/// needs [`RecordingLayout::freeze_step`] ≥ 1 ([`DataError::Layout`]).
 pub fn import_armpi(
     dir: &Path,
     robot: &RobotModel,
@@ -350,6 +428,7 @@ pub fn import_armpi(
     glitches: GlitchPolicy,
 ) -> Result<Dataset, DataError> {
     layout.check()?;
+    let sampling = Sampling::of(layout, glitches)?;
     if robot.dof() != layout.motor_columns.len() {
         return Err(DataError::Layout {
             field: "motor_columns",
@@ -398,7 +477,7 @@ pub fn import_armpi(
         last_unix = last_unix.max(rec.pos.t[rec.pos.t.len() - 1]);
         for run in 0..rec.runs {
             let id = *label as u32 * id_stride + run as u32;
-            let (tr, info) = rec.trajectory(run, id, condition, robot, layout, glitches)?;
+            let (tr, info) = rec.trajectory(run, id, condition, robot, layout, sampling)?;
             runs_json.push(json!({
                 "id": id,
                 "label_dir": folder_name,
@@ -426,6 +505,38 @@ pub fn import_armpi(
     });
 
     let session = file_name(dir);
+    const PROTOCOL: &str = concat!(
+        "time origin: earliest timestamp of a label folder's three files; ",
+        "run start: last position sample before its first movement command; ",
+        "command: piecewise linear from the measured start position, each move linear over its duration; ",
+        "positions: linear interpolation onto the grid, ends held; ",
+        "x/y/z: forward kinematics of the positions",
+    );
+    let (protocol, freeze_text) = match glitches {
+        GlitchPolicy::Drop => (
+            PROTOCOL.to_string(),
+            format!(
+                "step {} (t = {:.2} s)",
+                sampling.freeze_step,
+                sampling.freeze_step as f64 * sampling.step_s
+            ),
+        ),
+        GlitchPolicy::Group => (
+            format!(
+                "{PROTOCOL}; grid: the group's, {} points from the run's start to {} s after it \
+                 inclusive (MATLAB linspace), step {} s",
+                layout.steps(),
+                layout.run_length_s,
+                sampling.step_s
+            ),
+            format!(
+                "step {} (the group's MATLAB index {}, t = {:.4} s)",
+                sampling.freeze_step,
+                layout.freeze_step,
+                sampling.freeze_step as f64 * sampling.step_s
+            ),
+        ),
+    };
     let provenance = json!({
         "importer": "twinfault_data::import_armpi",
         "source_dir": dir.display().to_string(),
@@ -434,23 +545,15 @@ pub fn import_armpi(
             "first": utc_string(first_unix),
             "last": utc_string(last_unix),
         },
-        "protocol": concat!(
-            "time origin: earliest timestamp of a label folder's three files; ",
-            "run start: last position sample before its first movement command; ",
-            "command: piecewise linear from the measured start position, each move linear over its duration; ",
-            "positions: linear interpolation onto the grid, ends held; ",
-            "x/y/z: forward kinematics of the positions",
-        ),
+        "protocol": protocol,
         "glitches": match glitches {
             GlitchPolicy::Drop => "drop: readings outside the servo range discarded before interpolation",
             GlitchPolicy::Group => "group: interpolated through the invalid readings, then clamped to the servo range (the research group's processing)",
         },
         "faults": format!(
             "labels 1..={n} (stuck): post hoc, not physical: the motor's measured position is frozen \
-             at its value at step {} (t = {:.2} s) to the end; labels {}..={} (steady-state error): \
+             at its value at {freeze_text} to the end; labels {}..={} (steady-state error): \
              as recorded on the robot, fault present from t = 0",
-            layout.freeze_step,
-            layout.freeze_step as f64 * layout.dt_s,
             n + 1,
             2 * n
         ),
@@ -471,7 +574,7 @@ pub fn import_armpi(
                 end_effector: robot.end_effector_link.clone(),
             },
             seed: None,
-            dt: layout.dt_s,
+            dt: sampling.step_s,
             steps: layout.steps(),
             labels: label_names(n),
             counts: BTreeMap::new(),
@@ -811,12 +914,12 @@ impl LabelRecording {
         condition: Condition,
         robot: &RobotModel,
         layout: &RecordingLayout,
-        glitches: GlitchPolicy,
+        sampling: Sampling,
     ) -> Result<(Trajectory, RunInfo), DataError> {
         let (cmd, dur, pos) = (&self.cmd, &self.dur, &self.pos);
         let servo = &layout.servo;
         let steps = layout.steps();
-        let dt = layout.dt_s;
+        let dt = sampling.step_s;
         let rows: Vec<usize> = layout
             .movement_rows
             .iter()
@@ -875,7 +978,7 @@ impl LabelRecording {
                 ));
             }
             // 3. Measured positions on the grid.
-            match glitches {
+            match sampling.glitches {
                 GlitchPolicy::Drop => {
                     let (xs, ys): (Vec<f64>, Vec<f64>) = sample_t
                         .iter()
@@ -922,9 +1025,9 @@ impl LabelRecording {
             Condition::Healthy => (None, None),
             Condition::Stuck { motor } => {
                 let col = &mut pos_rad[motor as usize - 1];
-                let frozen = col[layout.freeze_step];
-                col[layout.freeze_step..].fill(frozen);
-                (Some(motor), Some(layout.freeze_step as f64 * dt))
+                let frozen = col[sampling.freeze_step];
+                col[sampling.freeze_step..].fill(frozen);
+                (Some(motor), Some(sampling.freeze_step as f64 * dt))
             }
             Condition::SteadyStateError { motor } => (Some(motor), Some(0.0)),
         };

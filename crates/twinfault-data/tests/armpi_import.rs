@@ -15,6 +15,39 @@ use twinfault_robot::{ChainSpec, RobotModel};
 const STEPS: usize = 1000;
 const DT: f64 = 0.01;
 const FREEZE: usize = 50;
+/// The group's grid step: MATLAB's `linspace` over the 10 s, 1000 points, both ends included.
+const GROUP_DT: f64 = 10.0 / 999.0;
+/// The group's freeze: MATLAB index 50, 0-based step 49.
+const GROUP_FREEZE: usize = 49;
+
+/// How the reference processes a run: glitch readings dropped or interpolated through and
+/// clamped, the grid step and the freeze step.
+#[derive(Clone, Copy)]
+struct Protocol {
+    drop: bool,
+    dt: f64,
+    freeze: usize,
+}
+
+impl Protocol {
+    const DROP: Self = Self {
+        drop: true,
+        dt: DT,
+        freeze: FREEZE,
+    };
+    const GROUP: Self = Self {
+        drop: false,
+        dt: GROUP_DT,
+        freeze: GROUP_FREEZE,
+    };
+
+    fn of(policy: GlitchPolicy) -> Self {
+        match policy {
+            GlitchPolicy::Drop => Self::DROP,
+            GlitchPolicy::Group => Self::GROUP,
+        }
+    }
+}
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -152,8 +185,10 @@ fn units_to_rad(u: f64) -> f64 {
     (120.0 - u.clamp(0.0, 1000.0) * 240.0 / 1000.0).to_radians()
 }
 
-/// Commands and measured positions (rad) per step of one run, by the README's protocol.
-fn reference_run(label: u8, run: usize, drop: bool) -> (Vec<[f64; 5]>, Vec<[f64; 5]>) {
+/// Commands and measured positions (rad) per step of one run, by the README's protocol with the
+/// given glitch handling, grid step and freeze step.
+fn reference_run(label: u8, run: usize, protocol: Protocol) -> (Vec<[f64; 5]>, Vec<[f64; 5]>) {
+    let Protocol { drop, dt, freeze } = protocol;
     let raw = RawLabel::read(label);
     let (_, t0) = raw.run_start(run);
     let mut cmd = vec![[0.0; 5]; STEPS];
@@ -173,7 +208,7 @@ fn reference_run(label: u8, run: usize, drop: bool) -> (Vec<[f64; 5]>, Vec<[f64;
         };
         let p0 = position(t0);
         for k in 0..STEPS {
-            let t = t0 + k as f64 * DT;
+            let t = t0 + k as f64 * dt;
             pos[k][j] = units_to_rad(position(t));
             // Sequential evaluation of the moves: each one linear from the previous target.
             let (mut value, mut previous) = (p0, p0);
@@ -197,8 +232,8 @@ fn reference_run(label: u8, run: usize, drop: bool) -> (Vec<[f64; 5]>, Vec<[f64;
     }
     if (1..=4).contains(&label) {
         let j = label as usize - 1;
-        let frozen = pos[FREEZE][j];
-        for p in &mut pos[FREEZE..] {
+        let frozen = pos[freeze][j];
+        for p in &mut pos[freeze..] {
             p[j] = frozen;
         }
     }
@@ -256,7 +291,7 @@ fn imported_runs_match_an_independent_implementation_of_the_protocol() {
     for policy in [GlitchPolicy::Drop, GlitchPolicy::Group] {
         for &(label, run) in &runs {
             let tr = trajectory(imported(policy), label, run);
-            let (cmd, pos) = reference_run(label, run, policy == GlitchPolicy::Drop);
+            let (cmd, pos) = reference_run(label, run, Protocol::of(policy));
             assert_eq!(tr.steps(), STEPS);
             for k in 0..STEPS {
                 for j in 0..5 {
@@ -280,8 +315,8 @@ fn imported_runs_match_an_independent_implementation_of_the_protocol() {
             }
         }
     }
-    let (_, drop_pos) = reference_run(0, 2, true);
-    let (_, group_pos) = reference_run(0, 2, false);
+    let (_, drop_pos) = reference_run(0, 2, Protocol::DROP);
+    let (_, group_pos) = reference_run(0, 2, Protocol::GROUP);
     let glitch_rad = drop_pos
         .iter()
         .zip(&group_pos)
@@ -375,9 +410,56 @@ fn every_run_becomes_one_trajectory_of_1000_steps() {
 }
 
 #[test]
-fn stuck_motor_is_constant_from_step_50_and_the_others_keep_moving() {
+fn group_policy_samples_the_groups_grid_and_freezes_at_their_index() {
+    let data = imported(GlitchPolicy::Group);
+    let m = &data.manifest;
+    assert_eq!((m.trajectories, m.steps), (90, STEPS));
+    assert_eq!(m.dt.to_bits(), GROUP_DT.to_bits());
+    assert_eq!(m.config["glitches"], "group");
+    let faults = m.provenance["faults"].as_str().unwrap();
+    assert!(
+        faults.contains("step 49 (the group's MATLAB index 50, t = 0.4905 s)"),
+        "{faults}"
+    );
+    assert!(
+        m.provenance["protocol"]
+            .as_str()
+            .unwrap()
+            .contains("MATLAB linspace")
+    );
+    for tr in &data.trajectories {
+        tr.check().unwrap();
+        assert!(
+            tr.t.iter()
+                .enumerate()
+                .all(|(k, &t)| t.to_bits() == (k as f64 * GROUP_DT).to_bits())
+        );
+        assert!((tr.t[STEPS - 1] - 10.0).abs() < 1e-12);
+        let onset = match Condition::from_id(tr.label, 4).unwrap() {
+            Condition::Healthy => None,
+            Condition::Stuck { .. } => Some(GROUP_FREEZE as f64 * GROUP_DT),
+            Condition::SteadyStateError { .. } => Some(0.0),
+        };
+        assert_eq!(tr.fault_onset_s, onset, "{}", tr.id);
+    }
+
+    // The group's index is 1-based: 0 has no meaning there, while the default protocol takes it.
+    let layout = RecordingLayout {
+        freeze_step: 0,
+        ..RecordingLayout::default()
+    };
+    match import_armpi(&recordings(), robot(), &layout, GlitchPolicy::Group) {
+        Err(twinfault_data::DataError::Layout { field, .. }) => assert_eq!(field, "freeze_step"),
+        other => panic!("{:?}", other.map(|d| d.trajectories.len())),
+    }
+    assert!(import_armpi(&recordings(), robot(), &layout, GlitchPolicy::Drop).is_ok());
+}
+
+#[test]
+fn stuck_motor_is_constant_from_the_freeze_step_and_the_others_keep_moving() {
     let units = 240.0f64.to_radians() / 1000.0;
     for policy in [GlitchPolicy::Drop, GlitchPolicy::Group] {
+        let freeze = Protocol::of(policy).freeze;
         for tr in &imported(policy).trajectories {
             let stuck = match Condition::from_id(tr.label, 4).unwrap() {
                 Condition::Stuck { motor } => Some(motor as usize - 1),
@@ -385,10 +467,10 @@ fn stuck_motor_is_constant_from_step_50_and_the_others_keep_moving() {
             };
             for j in 0..4 {
                 let col = tr.pos_column(j);
-                let tail = &col[FREEZE..];
+                let tail = &col[freeze..];
                 if Some(j) == stuck {
                     assert!(
-                        tail.iter().all(|v| v.to_bits() == col[FREEZE].to_bits()),
+                        tail.iter().all(|v| v.to_bits() == col[freeze].to_bits()),
                         "{policy}: trajectory {} motor {}",
                         tr.id,
                         j + 1
@@ -401,7 +483,7 @@ fn stuck_motor_is_constant_from_step_50_and_the_others_keep_moving() {
                         });
                     assert!(
                         hi - lo > 10.0 * units,
-                        "{policy}: trajectory {} motor {} barely moves after step {FREEZE}",
+                        "{policy}: trajectory {} motor {} barely moves after step {freeze}",
                         tr.id,
                         j + 1
                     );
@@ -461,10 +543,15 @@ fn drop_removes_glitch_spikes_that_group_reproduces() {
     assert!(healthy_runs_with_xyz_spike >= 1);
 }
 
+/// The group's glitch handling against dropping the glitches on the group's own grid and freeze
+/// (the reference, since `GlitchPolicy::Drop` samples a different grid).
 #[test]
-fn group_and_drop_differ_only_where_a_glitch_brackets_the_step() {
-    let drop = imported(GlitchPolicy::Drop);
+fn group_and_dropping_differ_only_where_a_glitch_brackets_the_step() {
     let group = imported(GlitchPolicy::Group);
+    let dropped = Protocol {
+        drop: true,
+        ..Protocol::GROUP
+    };
     let mut medians_mm = Vec::new();
     let mut means_mm = Vec::new();
     let mut max_mm: f64 = 0.0;
@@ -481,19 +568,19 @@ fn group_and_drop_differ_only_where_a_glitch_brackets_the_step() {
         };
         for run in 0..10 {
             let (_, t0) = raw.run_start(run);
-            let d = trajectory(drop, label, run);
+            let (_, d) = reference_run(label, run, dropped);
             let g = trajectory(group, label, run);
             let mut diff: Vec<f64> = (0..STEPS)
-                .map(|k| dist(d.xyz[k], g.xyz[k]) * 1000.0)
+                .map(|k| dist(fk(&d[k]), g.xyz[k]) * 1000.0)
                 .collect();
             let mut steps = 0;
             for (k, &e) in diff.iter().enumerate() {
                 if e > 1e-6 {
                     steps += 1;
                     let explained = (0..4).any(|j| {
-                        let frozen = label as usize == j + 1 && k >= FREEZE;
-                        let step = if frozen { FREEZE } else { k };
-                        glitch_around(j, t0 + step as f64 * DT)
+                        let frozen = label as usize == j + 1 && k >= GROUP_FREEZE;
+                        let step = if frozen { GROUP_FREEZE } else { k };
+                        glitch_around(j, t0 + step as f64 * GROUP_DT)
                     });
                     assert!(
                         explained,
@@ -516,7 +603,7 @@ fn group_and_drop_differ_only_where_a_glitch_brackets_the_step() {
     means_mm.sort_by(f64::total_cmp);
     let pick = |q: usize| affected_steps[(affected_steps.len() - 1) * q / 2];
     eprintln!(
-        "group vs drop, per run: median |dxyz| {:.4} mm (largest per-run median {:.4} mm); \
+        "group vs dropped glitches on the group's grid, per run: median |dxyz| {:.4} mm (largest per-run median {:.4} mm); \
          per-run mean {:.3} mm (median over runs), {:.3} mm (largest); \
          {}/90 runs differ, in {}/{}/{} steps (min/median/max); largest difference {:.1} mm",
         sorted[sorted.len() / 2],
