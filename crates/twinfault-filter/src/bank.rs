@@ -41,6 +41,29 @@ pub enum DecisionRule {
     MaxProbability,
 }
 
+/// Where the plain [`Mode::Stuck`] observers' onset `τ` (the first held step) comes from.
+///
+/// In TOML: `"detection"`, `"end_of_run"` or `"likelihood_change_point"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnsetSource {
+    /// The detector's alarm: its onset estimate, or step 0 when nothing fired (and the
+    /// end-of-trajectory criterion, when configured, dates the faults it declares).
+    #[default]
+    Detection,
+    /// Every trajectory: the CUSUM of the nominal observer's squared innovations run at the end
+    /// with the whole-trajectory RMSE as the level (see
+    /// [`ResidualDetector::force_detection`](crate::ResidualDetector::force_detection)),
+    /// whether or not a fault is declared.
+    EndOfRun,
+    /// Every trajectory: the maximum-likelihood change point of the clipped likelihood ratios
+    /// (see [`ResidualDetector::change_point`](crate::ResidualDetector::change_point)) of one
+    /// *onset observer* per stuck mode: a [`Mode::StuckAugmented`] observer of the same input
+    /// that runs from the first step and serves the detector only. The onset observers appear
+    /// in no score, probability or decision of the diagnosis.
+    LikelihoodChangePoint,
+}
+
 /// The statistic the observers are compared by.
 ///
 /// The innovations are cut into consecutive windows of `window` steps; the score of an observer
@@ -184,6 +207,8 @@ pub struct BankConfig {
     pub augmented: AugmentedConfig,
     /// The nominal observer's detector (default: see [`DetectionConfig`]).
     pub detection: DetectionConfig,
+    /// Where the plain stuck observers' onset comes from (default: `"detection"`).
+    pub onset: OnsetSource,
     /// Early isolation in online mode (default: see [`IsolationConfig`]).
     pub isolation: IsolationConfig,
     /// Decision rule (default: `"threshold"`).
@@ -327,14 +352,24 @@ impl BankConfig {
         self.detection
             .check()
             .map_err(|e| e.in_section("detection"))?;
-        // Augmented observers are the fault observers that run from the first step.
+        let plain_stuck = modes.iter().any(|m| matches!(m, Mode::Stuck { .. }));
+        if self.onset == OnsetSource::LikelihoodChangePoint && !plain_stuck {
+            return Err(FilterError::config(
+                "onset",
+                "\"likelihood_change_point\" dates the plain stuck observers, and there is no \
+                 stuck mode",
+            ));
+        }
+        // Augmented observers (and onset observers) are the fault observers that run from the
+        // first step.
         if self.detection.statistic == DetectionStatistic::LikelihoodRatio
             && !modes.iter().any(Mode::is_augmented)
+            && self.onset != OnsetSource::LikelihoodChangePoint
         {
             return Err(FilterError::config(
                 "detection.statistic",
                 "\"likelihood_ratio\" needs a fault observer that runs from the first step \
-                 (a stuck_augmented or offset_augmented mode)",
+                 (a stuck_augmented or offset_augmented mode, or onset = \"likelihood_change_point\")",
             ));
         }
         let iso = &self.isolation;
@@ -650,6 +685,12 @@ pub(crate) struct Engine<M: DynamicsModel> {
     /// Per observer in `from_start`, its likelihood-ratio CUSUM after each step (traces only).
     cusum_trace: Vec<Vec<f64>>,
     pub(crate) steps: usize,
+    /// The reported observers `obs[..visible]` (those of the configured modes); the rest are
+    /// onset observers.
+    pub(crate) visible: usize,
+    /// The onset the plain stuck observers held from, when it did not come from an alarm (an
+    /// [`OnsetSource`] other than `detection`, or a given onset).
+    stuck_onset: Option<usize>,
     /// Per observer, its batched transition of the coming step.
     slots: Vec<Slot<M::Memory>>,
     /// Whether to batch the observers' transitions: exact Jacobians are configured and the model
@@ -742,8 +783,21 @@ impl<M: DynamicsModel> Engine<M> {
         }
         let (n, m, p) = (dims.state, dims.input, dims.measurement);
         let raw = &cfg.raw;
-        let mut obs = Vec::with_capacity(cfg.modes.len());
-        for &mode in &cfg.modes {
+        // The onset observers of a likelihood change point follow the reported ones.
+        let mut all_modes = cfg.modes.clone();
+        if raw.onset == OnsetSource::LikelihoodChangePoint {
+            all_modes.extend(
+                cfg.modes
+                    .iter()
+                    .filter_map(|m| match *m {
+                        Mode::Stuck { input } => Some(Mode::StuckAugmented { input }),
+                        _ => None,
+                    })
+                    .filter(|m| !cfg.modes.contains(m)),
+            );
+        }
+        let mut obs = Vec::with_capacity(all_modes.len());
+        for &mode in &all_modes {
             let (q, p0) = if mode.is_augmented() {
                 let (walk, initial) = if mode.offset_input().is_some() {
                     (
@@ -792,8 +846,8 @@ impl<M: DynamicsModel> Engine<M> {
         }
         let detector = ResidualDetector::new(&raw.detection)?;
         let modes = cfg.modes.len();
-        let from_start: Vec<usize> = (0..modes)
-            .filter(|&i| cfg.modes[i].is_augmented())
+        let from_start: Vec<usize> = (0..all_modes.len())
+            .filter(|&i| all_modes[i].is_augmented())
             .collect();
         Ok(Engine {
             model,
@@ -810,7 +864,9 @@ impl<M: DynamicsModel> Engine<M> {
             from_start,
             window_trace: Vec::new(),
             steps: 0,
-            slots: (0..modes).map(|_| Slot::new(n, m)).collect(),
+            slots: (0..all_modes.len()).map(|_| Slot::new(n, m)).collect(),
+            visible: modes,
+            stuck_onset: None,
             batching: raw.ekf.jacobian.exact,
             rec_x: vec![0.0; n + 1],
             rec_dx: DMatrix::zeros(n + 1, n + 1),
@@ -856,6 +912,7 @@ impl<M: DynamicsModel> Engine<M> {
             };
         }
         self.slots.iter_mut().for_each(Slot::clear);
+        self.stuck_onset = None;
         self.history.len = 0;
         self.detector.reset();
         self.tracker.reset();
@@ -1141,12 +1198,41 @@ impl<M: DynamicsModel> Engine<M> {
         if self.detector.detection().is_some() {
             return None;
         }
+        let det = &self.cfg.raw.detection;
+        if det.statistic == DetectionStatistic::TrajectoryRmse {
+            let level = det.threshold?;
+            let rmse = self.trajectory_rmse(self.cfg.nominal);
+            if rmse <= level && !rmse.is_nan() {
+                return None;
+            }
+            let onset = self.end_onset(None);
+            return self.detector.declare_at_end(onset, rmse);
+        }
         let level = self.cfg.raw.detection.trajectory_threshold?;
         let rmse = self.trajectory_rmse(self.cfg.nominal);
         if rmse <= level {
             return None;
         }
         self.detector.force_detection(rmse)
+    }
+
+    /// The onset of the plain stuck observers after the last step: `known` when given, else by
+    /// the configured [`OnsetSource`] (for `detection`: the alarm's estimate, or 0).
+    pub(crate) fn end_onset(&self, known: Option<usize>) -> usize {
+        if let Some(k) = known {
+            return k;
+        }
+        let last = self.steps.saturating_sub(1);
+        match self.cfg.raw.onset {
+            OnsetSource::Detection => self.detector.detection().map_or(0, |d| d.onset_estimate),
+            OnsetSource::EndOfRun => {
+                let rmse = self.trajectory_rmse(self.cfg.nominal);
+                self.detector.onset(last, rmse).map_or(0, |(o, _)| o)
+            }
+            OnsetSource::LikelihoodChangePoint => {
+                self.detector.change_point().map_or(0, |(_, o, _)| o)
+            }
+        }
     }
 
     fn trajectory_rmse(&self, i: usize) -> f64 {
@@ -1180,11 +1266,9 @@ impl<M: DynamicsModel> Engine<M> {
     pub(crate) fn assemble(&self) -> Diagnosis {
         let steps = self.steps;
         let modes = self.cfg.modes.clone();
-        let rmse: Vec<f64> = (0..self.obs.len())
-            .map(|i| self.trajectory_rmse(i))
-            .collect();
-        let score: Vec<f64> = self
-            .obs
+        let visible = &self.obs[..self.visible];
+        let rmse: Vec<f64> = (0..self.visible).map(|i| self.trajectory_rmse(i)).collect();
+        let score: Vec<f64> = visible
             .iter()
             .map(|o| self.cfg.raw.score.score(&o.sq))
             .collect();
@@ -1197,7 +1281,7 @@ impl<M: DynamicsModel> Engine<M> {
             .then(|| Vec::with_capacity(steps));
         let mut row = self.ll_row.clone();
         for k in 0..steps {
-            for (r, o) in row.iter_mut().zip(&self.obs) {
+            for (r, o) in row.iter_mut().zip(visible) {
                 *r = o.ll[k];
             }
             probs.step(&row);
@@ -1212,6 +1296,10 @@ impl<M: DynamicsModel> Engine<M> {
         let best_fault = self.best_fault(&score);
         let detection = self.detector.detection();
         let detected = detection.is_some();
+        let onset_estimate = match (self.cfg.raw.onset, self.stuck_onset) {
+            (OnsetSource::Detection, None) => detection.map(|d| d.onset_estimate),
+            (_, onset) => onset.or(detection.map(|d| d.onset_estimate)),
+        };
         let (isolation_step, isolated_mode) = match (detected, self.tracker.result) {
             (false, _) => (None, None),
             (true, Some((s, m))) => (Some(s), Some(m)),
@@ -1219,13 +1307,13 @@ impl<M: DynamicsModel> Engine<M> {
         };
         let trace = self.cfg.raw.trace.then(|| Trace {
             measurement_dim: self.cfg.dims.measurement,
-            state_dims: self.obs.iter().map(|o| o.core.dims().0).collect(),
-            predicted_measurements: self.obs.iter().map(|o| o.trace_z.clone()).collect(),
-            states: self.obs.iter().map(|o| o.trace_x.clone()).collect(),
-            squared_norms: self.obs.iter().map(|o| o.sq.clone()).collect(),
-            log_likelihoods: self.obs.iter().map(|o| o.ll.clone()).collect(),
+            state_dims: visible.iter().map(|o| o.core.dims().0).collect(),
+            predicted_measurements: visible.iter().map(|o| o.trace_z.clone()).collect(),
+            states: visible.iter().map(|o| o.trace_x.clone()).collect(),
+            squared_norms: visible.iter().map(|o| o.sq.clone()).collect(),
+            log_likelihoods: visible.iter().map(|o| o.ll.clone()).collect(),
             nominal_window_rmse: self.window_trace.clone(),
-            likelihood_cusums: (0..self.obs.len())
+            likelihood_cusums: (0..self.visible)
                 .map(|i| match self.from_start.iter().position(|&j| j == i) {
                     Some(c) => self.cusum_trace[c].clone(),
                     None => Vec::new(),
@@ -1241,18 +1329,17 @@ impl<M: DynamicsModel> Engine<M> {
             best_augmented,
             detected,
             detection_step: detection.map(|d| d.step),
-            onset_estimate: detection.map(|d| d.onset_estimate),
+            onset_estimate,
             isolation_step,
             isolated_mode,
             probabilities,
             probability_history: history,
-            hold_values: self.obs.iter().map(|o| o.hold).collect(),
-            diverged: self.obs.iter().map(|o| o.diverged).collect(),
+            hold_values: visible.iter().map(|o| o.hold).collect(),
+            diverged: visible.iter().map(|o| o.diverged).collect(),
             nominal: self.nominal_statistics(),
             steps,
             trace,
-            window_means: self
-                .obs
+            window_means: visible
                 .iter()
                 .map(|o| self.cfg.raw.score.window_means(&o.sq))
                 .collect(),
@@ -1307,9 +1394,33 @@ impl<M: DynamicsModel> ObserverBank<M> {
         self.check_trajectory(inputs.len(), measurements.len(), |k| {
             (inputs[k].as_ref(), measurements[k].as_ref())
         })?;
-        self.run(x0, inputs.len(), |k| {
+        self.run(
+            x0,
+            inputs.len(),
+            |k| (inputs[k].as_ref(), measurements[k].as_ref()),
+            None,
+        )
+    }
+
+    /// [`diagnose`](Self::diagnose) with the plain stuck observers held from step `onset` (a
+    /// known fault onset) instead of the configured [`OnsetSource`]; detection and decision as
+    /// configured. An onset past the last step holds nothing.
+    pub fn diagnose_with_onset<U: AsRef<[f64]>, Z: AsRef<[f64]>>(
+        &mut self,
+        x0: &[f64],
+        inputs: &[U],
+        measurements: &[Z],
+        onset: usize,
+    ) -> Result<Diagnosis, FilterError> {
+        self.check_trajectory(inputs.len(), measurements.len(), |k| {
             (inputs[k].as_ref(), measurements[k].as_ref())
-        })
+        })?;
+        self.run(
+            x0,
+            inputs.len(),
+            |k| (inputs[k].as_ref(), measurements[k].as_ref()),
+            Some(onset),
+        )
     }
 
     /// [`diagnose`](Self::diagnose) on flat row-major arrays (`N·m` inputs, `N·p` measurements).
@@ -1327,7 +1438,7 @@ impl<M: DynamicsModel> ObserverBank<M> {
             )
         };
         self.check_trajectory(steps, steps, sample)?;
-        self.run(x0, steps, sample)
+        self.run(x0, steps, sample, None)
     }
 
     /// Runs the nominal observer, and the fault observers that run from the first step (the
@@ -1420,6 +1531,7 @@ impl<M: DynamicsModel> ObserverBank<M> {
         x0: &[f64],
         steps: usize,
         sample: impl Fn(usize) -> (&'a [f64], &'a [f64]) + Copy,
+        known_onset: Option<usize>,
     ) -> Result<Diagnosis, FilterError> {
         let e = &mut self.engine;
         e.reset(x0)?;
@@ -1430,17 +1542,21 @@ impl<M: DynamicsModel> ObserverBank<M> {
             e.step_main(u, z, u_prev, false);
         }
         e.end_of_trajectory_detection();
-        // Phase 2: plain stuck observers held from the onset estimate (from step 0 when healthy,
-        // so that every RMSE is reported).
+        // Phase 2: plain stuck observers held from the onset (by the detection: from step 0
+        // when healthy, so that every RMSE is reported).
         let detection = e.detector.detection();
-        let onset = detection.map_or(0, |d| d.onset_estimate);
+        let onset = e.end_onset(known_onset);
+        if known_onset.is_some() || e.cfg.raw.onset != OnsetSource::Detection {
+            e.stuck_onset = Some(onset);
+        }
         e.run_stuck(onset, steps - 1, sample);
         // The online isolation rule, replayed on the records.
         if let Some(d) = detection {
-            e.tracker.init(&e.obs, onset, d.step);
+            let visible = &e.obs[..e.visible];
+            e.tracker.init(visible, onset, d.step);
             let iso = e.cfg.raw.isolation.clone();
             for k in d.step + 1..steps {
-                if e.tracker.update(&e.obs, k, &iso).is_some() {
+                if e.tracker.update(&e.obs[..e.visible], k, &iso).is_some() {
                     break;
                 }
             }
@@ -1464,9 +1580,11 @@ impl<M: DynamicsModel> ObserverBank<M> {
     pub fn model_mut(&mut self) -> &mut M {
         &mut self.engine.model
     }
-    /// The same bank in online form.
-    pub fn into_online(self) -> crate::OnlineBank<M> {
-        crate::OnlineBank::from_engine(self.engine)
+    /// The same bank in online form; fails when its onset does not come from the detection
+    /// (the online bank starts the stuck observers at the alarm).
+    pub fn into_online(self) -> Result<crate::OnlineBank<M>, FilterError> {
+        let Engine { model, cfg, .. } = self.engine;
+        crate::OnlineBank::from_validated(model, cfg)
     }
 }
 

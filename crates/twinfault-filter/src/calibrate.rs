@@ -84,6 +84,7 @@ impl Calibration {
     pub fn apply(&self, detection: &mut DetectionConfig) -> Result<(), FilterError> {
         detection.threshold = Some(match detection.statistic {
             DetectionStatistic::WindowRmse => self.threshold,
+            DetectionStatistic::TrajectoryRmse => self.trajectory_threshold,
             DetectionStatistic::LikelihoodRatio => self.likelihood_threshold.ok_or_else(|| {
                 FilterError::config(
                     "detection.statistic",

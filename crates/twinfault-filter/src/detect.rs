@@ -50,8 +50,12 @@ pub enum DetectionStatistic {
     #[default]
     WindowRmse,
     /// The largest clipped log-likelihood-ratio CUSUM of a fault observer against the nominal
-    /// one; needs fault observers that run from the first step (augmented modes).
+    /// one; needs fault observers that run from the first step (augmented modes, or the onset
+    /// observers of [`OnsetSource::LikelihoodChangePoint`](crate::OnsetSource)).
     LikelihoodRatio,
+    /// The paper's test: the nominal observer's residual RMSE over the whole trajectory, compared
+    /// with `threshold` at the end of the trajectory (the detection is placed at the last step).
+    TrajectoryRmse,
 }
 
 /// Settings of the bank's detector.
@@ -177,6 +181,9 @@ pub struct ResidualDetector {
     /// since the warm-up).
     llr: Vec<(f64, Option<usize>)>,
     max_llr: Option<f64>,
+    /// The clipped ratios of every step after the warm-up, row-major (steps × observers), for
+    /// the change point.
+    clipped: Vec<f64>,
     detection: Option<Detection>,
 }
 
@@ -192,6 +199,7 @@ impl ResidualDetector {
             max_window_rmse: None,
             llr: Vec::new(),
             max_llr: None,
+            clipped: Vec::new(),
             detection: None,
         })
     }
@@ -204,6 +212,7 @@ impl ResidualDetector {
         self.max_window_rmse = None;
         self.llr.clear();
         self.max_llr = None;
+        self.clipped.clear();
         self.detection = None;
     }
 
@@ -256,6 +265,7 @@ impl ResidualDetector {
         let mut best: Option<(usize, f64)> = None;
         for (j, (&r, (g, last_zero))) in ratios.iter().zip(&mut self.llr).enumerate() {
             let r = if r.is_nan() { 0.0 } else { r.clamp(-a, a) };
+            self.clipped.push(r);
             *g = (*g + r - drift).max(0.0);
             if *g == 0.0 {
                 *last_zero = Some(k);
@@ -303,6 +313,54 @@ impl ResidualDetector {
             baseline,
         });
         self.detection
+    }
+
+    /// Declares a detection at the last pushed step with the given onset estimate (the paper's
+    /// whole-trajectory test, decided at the end), unless one exists already; `None` when
+    /// nothing was pushed.
+    pub fn declare_at_end(&mut self, onset_estimate: usize, statistic: f64) -> Option<Detection> {
+        if self.detection.is_some() {
+            return self.detection;
+        }
+        let d = self.e.len().checked_sub(1)?;
+        self.detection = Some(Detection {
+            step: d,
+            onset_estimate: onset_estimate.min(d),
+            statistic,
+            baseline: self.cfg.baseline.unwrap_or(f64::NAN),
+        });
+        self.detection
+    }
+
+    /// The maximum-likelihood change point of the clipped likelihood ratios over the steps
+    /// pushed so far (see the module docs): `(observer, onset step, suffix sum)` with the largest
+    /// suffix sum (ties: the earlier onset, then the lower observer); `None` without ratios
+    /// after the warm-up.
+    pub fn change_point(&self) -> Option<(usize, usize, f64)> {
+        let j_count = self.llr.len();
+        if j_count == 0 || self.clipped.is_empty() {
+            return None;
+        }
+        let rows = self.clipped.len() / j_count;
+        let first = self.e.len() - rows;
+        let mut best: Option<(usize, usize, f64)> = None;
+        for j in 0..j_count {
+            let mut sum = 0.0;
+            for row in (0..rows).rev() {
+                sum += self.clipped[row * j_count + j];
+                let better = match best {
+                    None => true,
+                    Some((bj, bk, bs)) => {
+                        sum > bs
+                            || (sum == bs && (row + first < bk || (row + first == bk && j < bj)))
+                    }
+                };
+                if better {
+                    best = Some((j, row + first, sum));
+                }
+            }
+        }
+        best
     }
 
     /// The CUSUM onset estimate for an alarm at step `d` against `level` (an RMSE), and the
@@ -540,5 +598,46 @@ mod tests {
         assert!(
             matches!(bad.check(), Err(FilterError::InvalidConfig { field, .. }) if field == "threshold")
         );
+    }
+
+    #[test]
+    fn change_point_is_the_largest_suffix_sum() {
+        // Observer 1 explains the data better from step 120 on, observer 0 never; a warm-up of
+        // 10 steps is left out.
+        let cfg = DetectionConfig {
+            warmup: 10,
+            llr_clip: 1.0,
+            ..DetectionConfig::default()
+        };
+        let mut det = ResidualDetector::new(&cfg).unwrap();
+        assert_eq!(det.change_point(), None);
+        let mut s = 7u64;
+        for k in 0..300usize {
+            det.push(1.0, 1.0);
+            let noise = 0.2 * (lcg(&mut s) - 0.5);
+            let r1 = if k >= 120 { 0.5 } else { -0.5 } + noise;
+            det.push_likelihood_ratios(&[-0.3 + noise, r1]);
+        }
+        let (j, onset, sum) = det.change_point().unwrap();
+        assert_eq!((j, onset), (1, 120));
+        assert!(sum > 0.4 * 180.0, "{sum}");
+        // Clipped ratios: one huge ratio counts as the clip, so it does not outweigh ten steps
+        // of steady evidence later on.
+        let mut det = ResidualDetector::new(&cfg).unwrap();
+        for k in 0..50usize {
+            det.push(1.0, 1.0);
+            let r = match k {
+                20 => 1e9,
+                40.. => 0.5,
+                _ => -0.1,
+            };
+            det.push_likelihood_ratios(&[r]);
+        }
+        let (j, onset, sum) = det.change_point().unwrap();
+        assert_eq!((j, onset), (0, 40));
+        assert!((sum - 5.0).abs() < 1e-12, "{sum}");
+        // A declaration at the end carries the onset it is given.
+        let d = det.declare_at_end(40, 2.0).unwrap();
+        assert_eq!((d.step, d.onset_estimate, d.statistic), (49, 40, 2.0));
     }
 }

@@ -96,7 +96,7 @@ mod profile;
 
 pub use bank::{
     AugmentedConfig, BankConfig, DecisionRule, Diagnosis, IsolationConfig, NominalStatistics,
-    ObserverBank, ScoreConfig, Trace, ValidatedBankConfig,
+    ObserverBank, OnsetSource, ScoreConfig, Trace, ValidatedBankConfig,
 };
 pub use calibrate::{
     Calibration, CalibrationConfig, calibrate, empirical_quantile, threshold_for_false_alarm_rate,

@@ -13,7 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::bank::{BankConfig, Diagnosis, Engine, check_sample};
+use crate::bank::{BankConfig, Diagnosis, Engine, OnsetSource, ValidatedBankConfig, check_sample};
 use crate::detect::Detection;
 use crate::error::FilterError;
 use crate::mmae::ModeProbabilities;
@@ -55,11 +55,23 @@ impl<M: DynamicsModel> OnlineBank<M> {
     /// An online bank for `model`; the configuration is checked against the model's dimensions.
     pub fn new(model: M, config: &BankConfig) -> Result<Self, FilterError> {
         let cfg = config.check(ModelDims::of(&model))?;
+        Self::from_validated(model, cfg)
+    }
+
+    /// An online bank from an already validated configuration. Its stuck observers start at the
+    /// alarm, so the onset must come from the detection.
+    pub(crate) fn from_validated(model: M, cfg: ValidatedBankConfig) -> Result<Self, FilterError> {
+        if cfg.config().onset != OnsetSource::Detection {
+            return Err(FilterError::config(
+                "onset",
+                "the online bank dates a fault at its alarm: it needs onset = \"detection\"",
+            ));
+        }
         Ok(Self::from_engine(Engine::new(model, cfg)?))
     }
 
-    pub(crate) fn from_engine(engine: Engine<M>) -> Self {
-        let probs = ModeProbabilities::new(engine.obs.len(), engine.cfg.config().mmae.floor);
+    fn from_engine(engine: Engine<M>) -> Self {
+        let probs = ModeProbabilities::new(engine.visible, engine.cfg.config().mmae.floor);
         OnlineBank {
             engine,
             inputs: Vec::new(),
@@ -111,7 +123,11 @@ impl<M: DynamicsModel> OnlineBank<M> {
         } else {
             if detected_before && self.engine.tracker.result.is_none() {
                 let iso = self.engine.cfg.config().isolation.clone();
-                if let Some((step, mode)) = self.engine.tracker.update(&self.engine.obs, k, &iso) {
+                if let Some((step, mode)) =
+                    self.engine
+                        .tracker
+                        .update(&self.engine.obs[..self.engine.visible], k, &iso)
+                {
                     event = Some(Event::Isolated { step, mode });
                 }
             }
@@ -133,9 +149,11 @@ impl<M: DynamicsModel> OnlineBank<M> {
                 &measurements[k * p..(k + 1) * p],
             )
         });
-        self.engine
-            .tracker
-            .init(&self.engine.obs, det.onset_estimate, det.step);
+        self.engine.tracker.init(
+            &self.engine.obs[..self.engine.visible],
+            det.onset_estimate,
+            det.step,
+        );
     }
 
     /// Ends the trajectory: applies the end-of-trajectory criterion, runs the stuck observers

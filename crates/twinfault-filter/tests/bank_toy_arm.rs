@@ -12,7 +12,7 @@ use rand::RngExt;
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, Covariance, DecisionRule, DetectionStatistic,
     Diagnosis, DynamicsModel, Ekf, EkfConfig, Event, FilterError, HoldValue, JacobianConfig, Mode,
-    ObserverBank, OnlineBank, ProfiledModel, TransitionRequest, calibrate,
+    ObserverBank, OnlineBank, OnsetSource, ProfiledModel, TransitionRequest, calibrate,
 };
 
 const STEPS: usize = 300;
@@ -920,4 +920,98 @@ fn profiled_model_counts_every_observer_step_and_changes_no_bit() {
     // Forward differences: one transition at the estimate and one per state component.
     let f = differences.model().profile();
     assert_eq!((f.jacobians, f.transitions), (0, 4 * expected_fd as u64));
+}
+
+#[test]
+fn paper_protocol_with_a_likelihood_change_point_onset() {
+    // The paper's bank: the nominal RMSE over the whole run against its 1 % level, then the
+    // stuck observer with the lowest RMSE, each holding its joint's last command before an
+    // onset dated by the likelihood change point of hidden onset observers.
+    let mut cfg = base_config(BankConfig::standard_modes(3), vec![HoldValue::Command; 3]);
+    cfg.onset = OnsetSource::LikelihoodChangePoint;
+    cfg.detection.statistic = DetectionStatistic::TrajectoryRmse;
+    let cal = calibrate_on_healthy(&cfg);
+    assert!(
+        cal.likelihood_threshold.is_some(),
+        "the onset observers feed the likelihood ratio"
+    );
+    cal.apply(&mut cfg.detection).unwrap();
+    assert_eq!(cfg.detection.threshold, Some(cal.trajectory_threshold));
+    let mut bank = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
+    let plain = base_config(BankConfig::standard_modes(3), vec![HoldValue::Command; 3]);
+    let mut nominal_only = ObserverBank::new(ServoArm::new(true), &plain).unwrap();
+    let (mut correct, mut false_alarms) = (0, 0);
+    let mut errors = Vec::new();
+    let mut known_correct = 0;
+    for t in &fixture().test {
+        let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        // The onset observers are in no reported vector.
+        assert_eq!(d.modes, BankConfig::standard_modes(3));
+        assert_eq!(
+            (d.rmse.len(), d.score.len(), d.probabilities.len()),
+            (4, 4, 4)
+        );
+        assert_eq!(d.window_means.len(), 4);
+        // They change nothing of the nominal observer.
+        let reference = nominal_only.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        assert_eq!(d.rmse[0].to_bits(), reference.rmse[0].to_bits());
+        // Every run is dated, detected or not; a detection is made at the end.
+        let onset = d.onset_estimate.expect("every run gets an onset");
+        assert_eq!(d.detected, d.rmse[0] > cal.trajectory_threshold);
+        if d.detected {
+            assert_eq!(d.detection_step, Some(STEPS - 1));
+        }
+        let truth = truth_index(&d.modes, t.stuck);
+        correct += usize::from(d.predicted == truth);
+        match t.stuck {
+            None => false_alarms += usize::from(d.detected),
+            Some(j) => {
+                if t.early_signal >= VISIBLE {
+                    errors.push(onset as i64 - ONSET as i64);
+                }
+                // The stuck observers hold the last command before the onset.
+                assert_eq!(d.hold_values[j + 1], Some(t.u[onset.max(1) - 1][j]));
+            }
+        }
+        // With the true onset: the same detection, the holds at the command before it.
+        let k = bank.diagnose_with_onset(&t.x0, &t.u, &t.z, ONSET).unwrap();
+        assert_eq!(k.detected, d.detected);
+        assert_eq!(k.onset_estimate, Some(ONSET));
+        for j in 0..3 {
+            assert_eq!(k.hold_values[j + 1], Some(t.u[ONSET - 1][j]));
+        }
+        known_correct += usize::from(k.predicted == truth);
+    }
+    errors.sort();
+    let n = fixture().test.len();
+    let within = errors.iter().filter(|e| e.abs() <= 10).count();
+    println!(
+        "paper protocol: {correct}/{n} (known onset {known_correct}/{n}), {false_alarms}/{PER_CLASS} \
+         healthy alarmed; onset errors of visible faults {errors:?}"
+    );
+    assert!(false_alarms <= 2, "{false_alarms} false alarms");
+    assert!(
+        within * 5 >= errors.len() * 4,
+        "{within}/{} within 10 steps",
+        errors.len()
+    );
+    assert!(correct as f64 >= 0.85 * n as f64, "{correct}/{n}");
+    assert!(
+        known_correct as f64 >= 0.85 * n as f64,
+        "{known_correct}/{n}"
+    );
+    // The online bank dates a fault at its alarm, so it refuses this onset.
+    match OnlineBank::new(ServoArm::new(true), &cfg) {
+        Err(FilterError::InvalidConfig { field, .. }) => assert_eq!(field, "onset"),
+        Err(e) => panic!("wrong error {e}"),
+        Ok(_) => panic!("the online bank cannot use a change point of the whole run"),
+    }
+    // A change point needs stuck observers to date.
+    let mut none = cfg.clone();
+    none.modes = BankConfig::augmented_modes(3);
+    match ObserverBank::new(ServoArm::new(true), &none) {
+        Err(FilterError::InvalidConfig { field, .. }) => assert_eq!(field, "onset"),
+        Err(e) => panic!("wrong error {e}"),
+        Ok(_) => panic!("no stuck observer to date"),
+    }
 }
