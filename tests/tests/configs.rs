@@ -114,6 +114,22 @@ fn malformed_configs_are_refused_with_the_key_named() {
         ),
         (&with("[bank]\nllr_clip_grid = []"), &["bank.llr_clip_grid"]),
         (
+            &with("[bank]\nselection_folds = 1"),
+            &["bank.selection_folds", "at least 2"],
+        ),
+        (
+            &with("[bank]\nknown_onset_s = -0.5"),
+            &["bank.known_onset_s", "≥ 0"],
+        ),
+        (
+            &with("[bank]\nalways_onset_grid = [true]"),
+            &["always_onset_grid"],
+        ),
+        (
+            &with("[bank.filter]\nonset = \"whenever\""),
+            &["onset", "likelihood_change_point"],
+        ),
+        (
             &with("[twin.servo]\ndelay_s = -0.01"),
             &["twin.servo.delay_s", "allowed range"],
         ),

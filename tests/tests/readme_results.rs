@@ -80,6 +80,7 @@ fn main_results_table_matches_the_paper_run() {
     let rows = table(&readme, "| method | real 2024-10-03 (drop)");
     let keys = [
         ("surrogate EKF bank (the paper", "mekf_surrogate"),
+        ("the same bank, true onset", "mekf_surrogate_known_onset"),
         (
             "surrogate EKF bank, stuck observers augmented",
             "mekf_surrogate_augmented",

@@ -73,8 +73,29 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
             assert!((acc - correct as f64 / evaluated as f64).abs() < 1e-12);
             assert!(mm["seconds_per_trajectory"].as_f64().unwrap() > 0.0);
         }
-        // The online bank, fed one sample at a time, ends with the batch bank's diagnosis.
-        let sur = &s["methods"]["mekf_surrogate"];
+        // The paper's bank dates every run (its onset is a change point of the whole run, not
+        // an alarm), reports both decision protocols, and its known-onset variant holds from the
+        // true onset.
+        let paper = &s["methods"]["mekf_surrogate"]["extra"];
+        assert_eq!(
+            paper["onset"]["dated"], paper["onset"]["faulty"],
+            "{set}: {paper}"
+        );
+        let protocols = &paper["protocols"];
+        for key in ["detect_then_isolate", "argmin_all"] {
+            assert!(
+                protocols[key].as_u64().unwrap() as usize <= n,
+                "{set}: {protocols}"
+            );
+        }
+        let known = &s["methods"]["mekf_surrogate_known_onset"]["extra"]["onset"];
+        assert!(
+            known["median_onset_error_s"].as_f64().unwrap() < 1e-9,
+            "{set}: {known}"
+        );
+        // The online bank, fed one sample at a time, ends with the batch bank's diagnosis (the
+        // augmented bank: the online bank starts stuck observers at its alarm).
+        let sur = &s["methods"]["mekf_surrogate_augmented"];
         let online = &sur["extra"]["online"];
         let count = |key: &str| {
             online[key]
@@ -147,6 +168,41 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         again.metrics.test_sets["real_2024_10_03"].methods["mekf_surrogate"].correct,
         summary.metrics.test_sets["real_2024_10_03"].methods["mekf_surrogate"].correct
     );
+
+    // Each bank's selection: one kept row, within one standard error of the best criterion, and
+    // no row within it that is simpler (detect-then-isolate first, then smaller factors and trim).
+    let selection = m["calibration"]["selection_on_twin_calibration_split"]
+        .as_array()
+        .unwrap();
+    for bank in ["mekf_surrogate", "mekf_surrogate_augmented", "mekf_physics"] {
+        let rows: Vec<&Value> = selection.iter().filter(|r| r["bank"] == bank).collect();
+        assert!(!rows.is_empty(), "{bank} has no selection rows");
+        let kept: Vec<&&Value> = rows.iter().filter(|r| r["chosen"] == true).collect();
+        assert_eq!(kept.len(), 1, "{bank}");
+        let f = |r: &Value, k: &str| r[k].as_f64().unwrap();
+        let best = rows
+            .iter()
+            .map(|r| f(r, "criterion"))
+            .fold(f64::MIN, f64::max);
+        let best_row = rows.iter().find(|r| f(r, "criterion") == best).unwrap();
+        assert!(f(kept[0], "criterion") >= best - f(best_row, "criterion_se") - 1e-12);
+        let key = |r: &Value| {
+            (
+                r["protocol"] != "detect_then_isolate",
+                f(r, "q_scale"),
+                f(r, "q_xyz_scale"),
+                f(r, "trim_fraction"),
+            )
+        };
+        for r in rows.iter().filter(|r| r["within_one_se"] == true) {
+            let (a, b) = (key(r), key(kept[0]));
+            assert!(
+                (a.0, a.1, a.2, a.3) >= (b.0, b.1, b.2, b.3) || a.partial_cmp(&b).is_none(),
+                "{bank}: {r} is simpler than the kept {}",
+                kept[0]
+            );
+        }
+    }
 
     // The detector's clip was chosen on the twin calibration split: one row per candidate of
     // smoke.toml, one kept, ranked first by (correct, alarms); the saved bank uses it.

@@ -181,13 +181,15 @@ pub struct BankSection {
     /// Standard deviation added in quadrature to the twin's sensor noise for `R` (m): the servo
     /// quantization seen through the forward kinematics (default: `0.0005`).
     pub measurement_noise_floor: f64,
-    /// Stuck observers hold their motor at the nominal observer's estimate of its angle at the
-    /// onset (`true`) or at its last command before the onset, as in the paper (`false`)
+    /// The physics-twin bank's stuck observers hold their motor at the nominal observer's
+    /// estimate of its angle at the onset (`true`) or at its last command before the onset
+    /// (`false`); the paper's surrogate bank always holds the last command, as the paper does
     /// (default: `true`).
     pub hold_from_estimate: bool,
-    /// Choose the process-noise factor (from `q_scale_grid`) and the decision rule (the paper's
-    /// threshold rule, or the lowest RMSE over all observers) by accuracy on the twin calibration
-    /// split (default: `true`).
+    /// Choose the process-noise factors (from `q_scale_grid` × `q_xyz_scale_grid`), the trim
+    /// and the decision protocol (detect-then-isolate, or the lowest score over all observers)
+    /// on the twin calibration split, by cross-validation (see `crate::selection`)
+    /// (default: `true`).
     pub select_on_twin: bool,
     /// Candidate factors on the estimated `Q` of the joint states for `select_on_twin`
     /// (default: `[0.1, 1.0, 10.0]`).
@@ -198,10 +200,13 @@ pub struct BankSection {
     /// Candidate trim fractions of the observers' score (see `twinfault_filter::ScoreConfig`)
     /// for `select_on_twin` (default: `[0.0]`, the plain RMSE).
     pub trim_grid: Vec<f64>,
-    /// Candidates for giving every trajectory an onset estimate, also when the windowed detector
-    /// stays below its threshold (the stuck observers then never hold from step 0), for
-    /// `select_on_twin` (default: `[false]`).
-    pub always_onset_grid: Vec<bool>,
+    /// Folds of the cross-validation over the twin calibration runs that scores every candidate
+    /// of the selection (by run, stratified by label), ≥ 2 (default: `5`).
+    pub selection_folds: usize,
+    /// The onset the known-onset variant of the paper's bank holds healthy runs from, which have
+    /// no fault onset (faulty runs use their own); the research group's protocol freezes the
+    /// stuck motor at 0.50 s (default: `0.5`).
+    pub known_onset_s: f64,
     /// Jacobians of the physics-twin bank: forward differences with a relative step of 1e-3,
     /// since rapier computes in `f32` (default: `{ relative_step = 1e-3 }`).
     pub physics_jacobian: twinfault_filter::JacobianConfig,
@@ -224,7 +229,8 @@ impl Default for BankSection {
             q_scale_grid: vec![0.1, 1.0, 10.0],
             q_xyz_scale_grid: vec![0.01, 0.1, 1.0],
             trim_grid: vec![0.0],
-            always_onset_grid: vec![false],
+            selection_folds: 5,
+            known_onset_s: 0.5,
             physics_jacobian: twinfault_filter::JacobianConfig {
                 relative_step: Some(1e-3),
                 ..twinfault_filter::JacobianConfig::default()
@@ -488,10 +494,17 @@ impl ExperimentConfig {
                 return Err(bad(key, format!("{v}: expected {lo}..={hi}")));
             }
         }
-        if self.bank.always_onset_grid.is_empty() {
+        if self.bank.selection_folds < 2 {
             return Err(bad(
-                "bank.always_onset_grid",
-                "empty; expected [false], [true] or [false, true]".into(),
+                "bank.selection_folds",
+                format!("{}: expected at least 2 folds", self.bank.selection_folds),
+            ));
+        }
+        let onset = self.bank.known_onset_s;
+        if !(onset.is_finite() && onset >= 0.0) {
+            return Err(bad(
+                "bank.known_onset_s",
+                format!("{onset}: expected a time ≥ 0 s"),
             ));
         }
         if self.bank.llr_clip_grid.is_empty()

@@ -94,6 +94,38 @@ where
     M: DynamicsModel + Clone + Send + Sync,
     I: BankInput + Sync,
 {
+    run_bank_with_onsets(
+        model,
+        input,
+        config,
+        diagnosed,
+        trajectories,
+        None,
+        progress,
+    )
+}
+
+/// The bank's step at which a fault that starts at trajectory time `onset_s` is first held:
+/// the bank filters steps `1..` of a trajectory, and holds the last command before the onset.
+pub fn onset_step(onset_s: f64, dt: f64) -> usize {
+    ((onset_s / dt).round() as usize).saturating_sub(1)
+}
+
+/// [`run_bank`] with the plain stuck observers held from a given step of each trajectory (a
+/// known onset, see [`onset_step`]) when `onsets` is given.
+pub fn run_bank_with_onsets<M, I>(
+    model: &M,
+    input: &I,
+    config: &BankConfig,
+    diagnosed: usize,
+    trajectories: &[&Trajectory],
+    onsets: Option<&(dyn Fn(&Trajectory) -> usize + Sync)>,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<BankVerdict>, ExperimentError>
+where
+    M: DynamicsModel + Clone + Send + Sync,
+    I: BankInput + Sync,
+{
     trajectories
         .par_iter()
         .map_init(
@@ -105,7 +137,10 @@ where
                 let x0 = input.initial_state(tr);
                 let (u, z) = samples(tr, diagnosed);
                 let start = Instant::now();
-                let diagnosis = bank.diagnose(&x0, &u, &z)?;
+                let diagnosis = match onsets {
+                    Some(onset) => bank.diagnose_with_onset(&x0, &u, &z, onset(tr))?,
+                    None => bank.diagnose(&x0, &u, &z)?,
+                };
                 let seconds = start.elapsed().as_secs_f64();
                 progress();
                 Ok(BankVerdict { diagnosis, seconds })
@@ -291,10 +326,21 @@ pub struct OnsetStats {
     pub detected: usize,
     /// Faulty trajectories in the set.
     pub faulty: usize,
-    /// Median |onset estimate − true onset| (s).
+    /// Median |onset estimate − true onset| (s) over the faulty trajectories with an onset
+    /// estimate (detected or not: a bank whose onset does not come from its alarm dates every
+    /// run).
     pub median_onset_error_s: Option<f64>,
+    /// Faulty trajectories with an onset estimate.
+    #[serde(default)]
+    pub dated: usize,
     /// Median detection delay after the true onset (s).
     pub median_detection_delay_s: Option<f64>,
+    /// Healthy trajectories with an alarm (false alarms).
+    #[serde(default)]
+    pub healthy_alarms: usize,
+    /// Healthy trajectories in the set.
+    #[serde(default)]
+    pub healthy: usize,
 }
 
 /// What the online bank (samples one at a time) decided on a test set, and when.
@@ -414,34 +460,33 @@ where
 }
 
 /// Onset and detection statistics of a method's prediction rows.
+/// Medians follow NumPy's convention ([`crate::stats::median`]).
 pub fn onset_stats(rows: &[Prediction]) -> OnsetStats {
-    let median = |mut v: Vec<f64>| {
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        Some(v[v.len() / 2])
-    };
+    let median = |v: Vec<f64>| crate::stats::median(&v);
     let faulty: Vec<&Prediction> = rows.iter().filter(|r| r.true_label != "healthy").collect();
+    let healthy: Vec<&Prediction> = rows.iter().filter(|r| r.true_label == "healthy").collect();
     let mut onset_err = Vec::new();
     let mut delay = Vec::new();
     let mut detected = 0;
     for r in &faulty {
+        if let (Some(o), Some(t)) = (r.onset_estimate_s, r.true_onset_s) {
+            onset_err.push((o - t).abs());
+        }
         if let Some(d) = r.detection_s {
             detected += 1;
             if let Some(t) = r.true_onset_s {
                 delay.push(d - t);
-                if let Some(o) = r.onset_estimate_s {
-                    onset_err.push((o - t).abs());
-                }
             }
         }
     }
     OnsetStats {
         detected,
         faulty: faulty.len(),
+        dated: onset_err.len(),
         median_onset_error_s: median(onset_err),
         median_detection_delay_s: median(delay),
+        healthy_alarms: healthy.iter().filter(|r| r.detection_s.is_some()).count(),
+        healthy: healthy.len(),
     }
 }
 

@@ -14,7 +14,9 @@ pub mod models;
 pub mod report;
 pub mod results;
 pub mod runner;
+pub mod selection;
 pub mod servo_fit;
+pub mod stats;
 mod sweep;
 
 pub use config::{Experiment, ExperimentConfig};

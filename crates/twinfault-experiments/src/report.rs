@@ -11,7 +11,7 @@ pub fn paper_reference(method: &str, set: &str) -> Option<&'static str> {
         return None;
     }
     match method {
-        "mekf_surrogate" => Some("94 % (paper, 50 runs)"),
+        "mekf_surrogate" | "mekf_surrogate_known_onset" => Some("94 % (paper, 50 runs)"),
         "lstm_classifier" => Some("61 % (paper); 59.6 ± 1.9 % on 9 classes (Court et al. 2024)"),
         _ => None,
     }
@@ -61,6 +61,7 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
             );
         }
         let _ = writeln!(s);
+        detection_table(&mut s, m);
         for (name, mm) in &m.methods {
             if let (Some(det), Some(iso)) = (mm.detection_correct, &mm.isolation) {
                 let _ = writeln!(
@@ -70,9 +71,6 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
                     iso.correct,
                     iso.detected
                 );
-            }
-            if let Some(onset) = mm.extra.get("onset") {
-                let _ = writeln!(s, "  - onset: {onset}");
             }
             if let Some(online) = mm.extra.get("online") {
                 let _ = writeln!(s, "  - online (one sample at a time): {online}");
@@ -145,6 +143,7 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
             f.xyz_rmse_mm
         );
     }
+    selection_summary(&mut s, metrics);
     let _ = writeln!(
         s,
         "## Calibration\n\n```json\n{}\n```\n",
@@ -155,4 +154,127 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
         let _ = writeln!(s, "- {k}: {v:.1}");
     }
     s
+}
+
+fn seconds(v: Option<&serde_json::Value>) -> String {
+    v.and_then(|v| v.as_f64())
+        .map_or("–".into(), |v| format!("{v:.2} s"))
+}
+
+/// Per bank: detections, false alarms, onset error and delay, and both decision protocols.
+fn detection_table(s: &mut String, m: &crate::results::TestSetMetrics) {
+    let rows: Vec<_> = m
+        .methods
+        .iter()
+        .filter_map(|(name, mm)| {
+            mm.extra
+                .get("onset")
+                .map(|o| (name, o, mm.extra.get("protocols")))
+        })
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "| method | faulty runs alarmed | healthy runs alarmed | median detection delay | faulty runs dated | median onset error | detect-then-isolate | lowest score over all | kept |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    for (name, o, protocols) in rows {
+        let count = |v: &serde_json::Value, k: &str| v.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
+        let (dti, argmin, n, kept) = match protocols {
+            Some(p) => (
+                count(p, "detect_then_isolate").to_string(),
+                count(p, "argmin_all").to_string(),
+                count(p, "n").to_string(),
+                p.get("kept")
+                    .and_then(|v| v.as_str())
+                    .unwrap_or("")
+                    .to_string(),
+            ),
+            None => ("–".into(), "–".into(), "–".into(), String::new()),
+        };
+        let kept = match kept.as_str() {
+            "threshold" => "detect-then-isolate",
+            "argmin_all" => "lowest score",
+            other => other,
+        };
+        let _ = writeln!(
+            s,
+            "| {name} | {}/{} | {}/{} | {} | {}/{} | {} | {dti}/{n} | {argmin}/{n} | {kept} |",
+            count(o, "detected"),
+            count(o, "faulty"),
+            count(o, "healthy_alarms"),
+            count(o, "healthy"),
+            seconds(o.get("median_detection_delay_s")),
+            count(o, "dated"),
+            count(o, "faulty"),
+            seconds(o.get("median_onset_error_s")),
+        );
+    }
+    let _ = writeln!(s);
+}
+
+/// The kept candidate of each bank's selection on the twin calibration split.
+fn selection_summary(s: &mut String, metrics: &Metrics) {
+    let Some(rows) = metrics
+        .calibration
+        .get("selection_on_twin_calibration_split")
+        .and_then(|v| v.as_array())
+    else {
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "## Selection on the twin calibration split (k-fold, criterion: mean clipped log margin)\n"
+    );
+    let _ = writeln!(
+        s,
+        "| bank | candidates | within 1 SE of the best | best criterion | kept: joint factor | end-effector factor | trim | protocol | criterion ± SE | correct (out of fold) | healthy alarms |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let mut banks: Vec<&str> = rows
+        .iter()
+        .filter_map(|r| r.get("bank")?.as_str())
+        .collect();
+    banks.dedup();
+    for bank in banks {
+        let of: Vec<&serde_json::Value> = rows
+            .iter()
+            .filter(|r| r.get("bank").and_then(|v| v.as_str()) == Some(bank))
+            .collect();
+        let f =
+            |r: &serde_json::Value, k: &str| r.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+        let u = |r: &serde_json::Value, k: &str| r.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
+        let within = of
+            .iter()
+            .filter(|r| r.get("within_one_se").and_then(|v| v.as_bool()) == Some(true))
+            .count();
+        let best = of
+            .iter()
+            .map(|r| f(r, "criterion"))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let Some(kept) = of
+            .iter()
+            .find(|r| r.get("chosen").and_then(|v| v.as_bool()) == Some(true))
+        else {
+            continue;
+        };
+        let _ = writeln!(
+            s,
+            "| {bank} | {} | {within} | {best:.3} | {} | {} | {} | {} | {:.3} ± {:.3} | {}/{} | {}/{} |",
+            of.len(),
+            f(kept, "q_scale"),
+            f(kept, "q_xyz_scale"),
+            f(kept, "trim_fraction"),
+            kept.get("protocol").and_then(|v| v.as_str()).unwrap_or(""),
+            f(kept, "criterion"),
+            f(kept, "criterion_se"),
+            u(kept, "correct"),
+            u(kept, "n"),
+            u(kept, "healthy_alarms"),
+            u(kept, "healthy"),
+        );
+    }
+    let _ = writeln!(s);
 }

@@ -14,8 +14,13 @@ use crate::fidelity::Fidelity;
 
 /// Method names in results.
 pub mod method {
-    /// The paper's bank: surrogate-driven EKFs, onset estimated by the nominal observer.
+    /// The paper's bank: surrogate-driven EKFs; a fault is declared by the nominal observer's
+    /// whole-run RMSE, then the stuck observer with the lowest score, each holding its motor's
+    /// last command before an estimated onset.
     pub const MEKF_SURROGATE: &str = "mekf_surrogate";
+    /// The paper's bank with the dataset's true onset (0.50 s on the real runs) instead of the
+    /// estimated one: the paper's number like for like, and the cost of estimating the onset.
+    pub const MEKF_SURROGATE_KNOWN_ONSET: &str = "mekf_surrogate_known_onset";
     /// The same bank with the stuck angle as an extra filter state (no onset estimate).
     pub const MEKF_SURROGATE_AUGMENTED: &str = "mekf_surrogate_augmented";
     /// The bank driven by the rapier twin itself.

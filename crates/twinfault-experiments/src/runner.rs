@@ -10,7 +10,7 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Dataset, GlitchPolicy, StagedDir, Trajectory, write_file_atomic};
-use twinfault_filter::{BankConfig, Calibration, DecisionRule, Diagnosis};
+use twinfault_filter::{BankConfig, Calibration, DecisionRule};
 use twinfault_learn::{
     Classifier, ClassifierConfig, Precision, Surrogate, surrogate_metrics, train_classifier,
     train_surrogate,
@@ -22,8 +22,8 @@ use crate::datasets::{generate, import_real, real_conditions, real_set_name, spl
 use crate::error::ExperimentError;
 use crate::evaluate::{
     PhysicsInput, SurrogateInput, bank_modes, bank_predictions, calibrate_bank, detection_trace,
-    diagonal, metrics_from_pairs, mode_label, observer_trace, one_step_error_variance,
-    online_stats, onset_stats, run_bank, surrogate_hold_values,
+    metrics_from_pairs, mode_label, observer_trace, one_step_error_variance, online_stats,
+    onset_stats, onset_step, run_bank, run_bank_with_onsets, surrogate_hold_values,
 };
 use crate::fidelity::fidelity;
 use crate::models::{PhysicsModel, SurrogateModel};
@@ -31,6 +31,7 @@ use crate::results::{
     FreeRunTrace, Metrics, Prediction, TestSetMetrics, Timing, Traces, files, method,
     predictions_csv, timing_csv, write_json,
 };
+use crate::selection::{SelectionContext, SelectionRow, select_bank};
 
 /// The stages, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -461,7 +462,7 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
                 .iter()
                 .map(|&i| &twin.trajectories[i])
                 .collect();
-            let models = calibrate_all(exp, &surrogate, &calibration_set, &all)?;
+            let models = calibrate_all(exp, &surrogate, &calibration_set, &all, &|msg| p.say(msg))?;
             write_json(&dir.join(BANK_FILE), &models)
         },
     )?;
@@ -486,32 +487,6 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
         keys,
         stages,
     })
-}
-
-/// One candidate of the bank's selection on the twin calibration split.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SelectionRow {
-    /// Which bank (`mekf_surrogate`, `mekf_surrogate_augmented`, `mekf_physics`).
-    pub bank: String,
-    /// Factor on the estimated process noise of the joint states.
-    pub q_scale: f64,
-    /// Factor on the estimated process noise of the end-effector states.
-    pub q_xyz_scale: f64,
-    /// Trim fraction of the observers' score.
-    pub trim_fraction: f64,
-    /// Whether every trajectory got an onset estimate (forced detection at the end).
-    pub always_onset: bool,
-    /// Median over the calibration runs of log(second-best RMSE / RMSE of the decided mode):
-    /// how clearly the decision stands out (ties in `correct` go to the larger margin).
-    pub median_log_margin: f64,
-    /// Decision rule.
-    pub rule: DecisionRule,
-    /// Correct on the calibration split.
-    pub correct: usize,
-    /// Calibration trajectories (all labels).
-    pub n: usize,
-    /// Whether this candidate was kept.
-    pub chosen: bool,
 }
 
 /// One clip of the augmented bank's likelihood-ratio detector, tried on the twin calibration split
@@ -611,163 +586,6 @@ where
     Ok((cfg, cal))
 }
 
-/// The label a diagnosis gives under a decision rule when its observers are compared by `score`.
-fn decide(d: &Diagnosis, score: &[f64], rule: DecisionRule, m: usize) -> u8 {
-    d.modes
-        .get(d.decide_scored(score, rule))
-        .map_or(0, |&mode| mode_label(mode, m))
-}
-
-/// Calibrates `base` at every pair of process-noise factors of `grid` (joint states, the first
-/// `xyz_states` end-effector states) with thresholds from the healthy runs, runs it on the whole
-/// calibration split and keeps the factors and decision rule that classify it best (ties: the
-/// larger median margin, then the paper's threshold rule). Twin data only.
-#[allow(clippy::too_many_arguments)]
-fn select_bank<M, I>(
-    name: &str,
-    model: &M,
-    input: &I,
-    base: &BankConfig,
-    q: &[f64],
-    xyz_states: usize,
-    grid: &[(f64, f64)],
-    trims: &[f64],
-    onsets: &[bool],
-    calibration: &twinfault_filter::CalibrationConfig,
-    m: usize,
-    healthy: &[&Trajectory],
-    all: &[&Trajectory],
-    table: &mut Vec<SelectionRow>,
-) -> Result<(BankConfig, Calibration), ExperimentError>
-where
-    M: twinfault_filter::DynamicsModel + Clone + Send + Sync,
-    I: crate::evaluate::BankInput + Sync,
-{
-    /// (correct, margin in 1e-3, rule preference, untrimmed) — compared lexicographically.
-    type Score = (usize, i64, i32, i32);
-    type Kept = (f64, f64, f64, bool, DecisionRule);
-    type Best = (Score, Kept, BankConfig, Calibration);
-    let mut best: Option<Best> = None;
-    let first = table.len();
-    for &(scale, xyz_scale) in grid {
-        let mut cfg = base.clone();
-        let scaled: Vec<f64> = q
-            .iter()
-            .enumerate()
-            .map(|(i, v)| v * if i < xyz_states { xyz_scale } else { scale })
-            .collect();
-        cfg.ekf.process_noise = diagonal(&scaled, 1e-14);
-        let cal = calibrate_bank(model, input, &cfg, calibration, m, healthy)?;
-        cal.apply(&mut cfg.detection)?;
-        // The trim only changes how the recorded innovations are scored, so one run per onset
-        // setting serves every trim (`Diagnosis::scores_with` is bit-exact with a rerun).
-        let mut runs = Vec::with_capacity(onsets.len());
-        for &always_onset in onsets {
-            let mut cfg = cfg.clone();
-            if always_onset {
-                // Every trajectory gets an onset estimate (a forced detection at the end when the
-                // windowed detector stays quiet), so the stuck observers never hold from step 0.
-                cfg.detection.trajectory_threshold = Some(f64::MIN_POSITIVE);
-            }
-            let verdicts = run_bank(model, input, &cfg, m, all, &|| {})?;
-            runs.push((always_onset, cfg, verdicts));
-        }
-        for &trim in trims {
-            for (always_onset, cfg, verdicts) in &runs {
-                let always_onset = *always_onset;
-                let mut cfg = cfg.clone();
-                cfg.score.trim_fraction = trim;
-                let scores = verdicts
-                    .iter()
-                    .map(|v| v.diagnosis.scores_with(&cfg.score))
-                    .collect::<Result<Vec<_>, _>>()?;
-                for (rule, preference) in [
-                    (DecisionRule::Threshold, 2),
-                    (DecisionRule::ArgminAll, 1),
-                    (DecisionRule::MaxProbability, 0),
-                ] {
-                    let correct = all
-                        .iter()
-                        .zip(verdicts.iter().zip(&scores))
-                        .filter(|(t, (v, s))| decide(&v.diagnosis, s, rule, m) == t.label)
-                        .count();
-                    let margin = median_log_margin(verdicts, &scores, rule);
-                    table.push(SelectionRow {
-                        bank: name.to_string(),
-                        q_scale: scale,
-                        q_xyz_scale: xyz_scale,
-                        trim_fraction: trim,
-                        always_onset,
-                        rule,
-                        correct,
-                        n: all.len(),
-                        median_log_margin: margin,
-                        chosen: false,
-                    });
-                    // Margins compared to 1e-3: finer differences are noise. Then the paper's
-                    // rule, then the plain RMSE.
-                    let score = (
-                        correct,
-                        (margin * 1e3).round() as i64,
-                        preference,
-                        i32::from(trim == 0.0),
-                    );
-                    if best.as_ref().is_none_or(|(b, _, _, _)| score > *b) {
-                        let mut chosen = cfg.clone();
-                        chosen.decision = rule;
-                        best = Some((
-                            score,
-                            (scale, xyz_scale, trim, always_onset, rule),
-                            chosen,
-                            cal,
-                        ));
-                    }
-                }
-            }
-        }
-    }
-    let (_, kept, cfg, cal) = best.expect("the grid is not empty");
-    for row in &mut table[first..] {
-        row.chosen = (
-            row.q_scale,
-            row.q_xyz_scale,
-            row.trim_fraction,
-            row.always_onset,
-            row.rule,
-        ) == kept;
-    }
-    Ok((cfg, cal))
-}
-
-/// Median over verdicts of log(second-best / decided observer's score), the decided observer
-/// being the one `rule` names when the observers are compared by `scores` (one row per verdict).
-fn median_log_margin(
-    verdicts: &[crate::evaluate::BankVerdict],
-    scores: &[Vec<f64>],
-    rule: DecisionRule,
-) -> f64 {
-    let mut margins: Vec<f64> = verdicts
-        .iter()
-        .zip(scores)
-        .filter_map(|(v, score)| {
-            let chosen = v.diagnosis.decide_scored(score, rule);
-            let own = score[chosen];
-            let other = score
-                .iter()
-                .enumerate()
-                .filter(|&(i, _)| i != chosen)
-                .map(|(_, r)| *r)
-                .fold(f64::INFINITY, f64::min);
-            (own.is_finite() && own > 0.0 && other.is_finite()).then(|| (other / own).ln())
-        })
-        .collect();
-    if margins.is_empty() {
-        return 0.0;
-    }
-    margins.sort_by(f64::total_cmp);
-    margins[margins.len() / 2]
-}
-
 /// Estimates the surrogate's process noise and the measurement noise from twin data, then
 /// calibrates and selects every bank on the twin calibration split (thresholds on its healthy
 /// runs, process-noise factor and decision rule on all of it).
@@ -776,6 +594,7 @@ fn calibrate_all(
     surrogate: &Surrogate,
     healthy: &[&Trajectory],
     all: &[&Trajectory],
+    say: &(dyn Fn(&str) + Sync),
 ) -> Result<BankModels, ExperimentError> {
     let c = &exp.config;
     let m = exp.diagnosed();
@@ -808,11 +627,6 @@ fn calibrate_all(
         .any(|c| matches!(c, Condition::SteadyStateError { .. }));
     base.modes = bank_modes(m, false, offsets);
     base.hold_values = surrogate_hold_values(m, section.hold_from_estimate);
-    let onset_grid = if section.select_on_twin {
-        section.always_onset_grid.clone()
-    } else {
-        vec![false]
-    };
     let trims = if section.select_on_twin {
         section.trim_grid.clone()
     } else {
@@ -827,44 +641,32 @@ fn calibrate_all(
     } else {
         vec![(1.0, 1.0)]
     };
+    let ctx = SelectionContext {
+        model: &model,
+        input: &input,
+        calibration: &section.calibration,
+        diagnosed: m,
+        runs: all,
+        trims: &trims,
+        folds: section.selection_folds,
+    };
     let mut selection = Vec::new();
     let mut detector_selection = Vec::new();
-    let (standard, calibration) = select_bank(
-        method::MEKF_SURROGATE,
-        &model,
-        &input,
-        &base,
-        &q,
-        3,
-        &grid,
-        &trims,
-        &onset_grid,
-        &section.calibration,
-        m,
-        healthy,
-        all,
-        &mut selection,
-    )?;
 
     let (augmented, augmented_calibration) = if section.augmented {
         let mut aug = base.clone();
         aug.modes = bank_modes(m, true, offsets);
         aug.detection.statistic = section.augmented_detection;
         let (cfg, cal) = select_bank(
+            &ctx,
             method::MEKF_SURROGATE_AUGMENTED,
-            &model,
-            &input,
             &aug,
             &q,
             3,
             &grid,
-            &trims,
-            &[false],
-            &section.calibration,
-            m,
-            healthy,
-            all,
+            section.augmented_detection,
             &mut selection,
+            say,
         )?;
         let likelihood_ratio =
             cfg.detection.statistic == twinfault_filter::DetectionStatistic::LikelihoodRatio;
@@ -890,6 +692,31 @@ fn calibrate_all(
     } else {
         (None, None)
     };
+
+    // The paper's bank: the nominal observer over the whole run, a fault declared when its
+    // whole-trajectory RMSE passes the level calibrated on healthy twin runs, then the stuck
+    // observer with the lowest score; each stuck observer holds its motor's last command
+    // before the onset, dated by the likelihood change point of one onset observer per motor
+    // (with the augmented bank's likelihood-ratio clip when it has one).
+    let mut paper = base.clone();
+    paper.modes = bank_modes(m, false, offsets);
+    paper.hold_values = surrogate_hold_values(m, false);
+    paper.onset = twinfault_filter::OnsetSource::LikelihoodChangePoint;
+    if let Some(aug) = &augmented {
+        paper.detection.llr_clip = aug.detection.llr_clip;
+        paper.detection.llr_drift = aug.detection.llr_drift;
+    }
+    let (standard, calibration) = select_bank(
+        &ctx,
+        method::MEKF_SURROGATE,
+        &paper,
+        &q,
+        3,
+        &grid,
+        twinfault_filter::DetectionStatistic::TrajectoryRmse,
+        &mut selection,
+        say,
+    )?;
 
     let (physics, physics_calibration) = if c.physics_bank.enabled {
         let model = PhysicsModel::new(&exp.robot, &c.twin, m);
@@ -917,7 +744,13 @@ fn calibrate_all(
             vec![twinfault_filter::HoldValue::Command; m]
         };
         let labels: Vec<u8> = exp.conditions.iter().map(|c| c.id(m)).collect();
-        let some = spread(all, &labels, c.physics_bank.max_calibration);
+        // Its calibration runs: evenly over the labels, plus healthy runs for the level.
+        let mut runs = spread(all, &labels, c.physics_bank.max_calibration);
+        for tr in few {
+            if !runs.iter().any(|r| r.id == tr.id) {
+                runs.push(tr);
+            }
+        }
         let q: Vec<f64> = q.iter().map(|v| v * section.q_scale).collect();
         // No end-effector states: the grid's second factor is unused.
         let physics_grid: Vec<(f64, f64)> = if section.select_on_twin {
@@ -929,21 +762,29 @@ fn calibrate_all(
         } else {
             vec![(1.0, 1.0)]
         };
+        // The paper's protocol with the physics twin as the model; its onset is the CUSUM of
+        // the nominal residuals at the end of the run (no onset observers: the timing baseline
+        // keeps its five observers).
+        cfg.onset = twinfault_filter::OnsetSource::EndOfRun;
+        let pctx = SelectionContext {
+            model: &model,
+            input: &input,
+            calibration: &section.calibration,
+            diagnosed: m,
+            runs: &runs,
+            trims: &trims,
+            folds: section.selection_folds,
+        };
         let (cfg, cal) = select_bank(
+            &pctx,
             method::MEKF_PHYSICS,
-            &model,
-            &input,
             &cfg,
             &q,
             0,
             &physics_grid,
-            &trims,
-            &onset_grid,
-            &section.calibration,
-            m,
-            few,
-            &some,
+            twinfault_filter::DetectionStatistic::TrajectoryRmse,
             &mut selection,
+            say,
         )?;
         (Some(cfg), Some(cal))
     } else {
@@ -1131,19 +972,31 @@ pub(crate) fn evaluate_all(
     for (set, trajectories, labels) in &sets {
         let label_names: Vec<String> = labels.iter().map(|&l| names(l)).collect();
         let mut methods = BTreeMap::new();
-        let mut banks: Vec<(&str, BankConfig)> =
-            vec![(method::MEKF_SURROGATE, prepared.bank.standard.clone())];
+        let standard = &prepared.bank.standard;
+        // With the onset given, the bank needs no onset observers; nothing else changes.
+        let known_onset_bank = BankConfig {
+            onset: twinfault_filter::OnsetSource::Detection,
+            ..standard.clone()
+        };
+        let mut banks: Vec<(&str, BankConfig, bool)> = vec![
+            (method::MEKF_SURROGATE, standard.clone(), false),
+            (method::MEKF_SURROGATE_KNOWN_ONSET, known_onset_bank, true),
+        ];
         if let Some(aug) = &prepared.bank.augmented {
-            banks.push((method::MEKF_SURROGATE_AUGMENTED, aug.clone()));
+            banks.push((method::MEKF_SURROGATE_AUGMENTED, aug.clone(), false));
         }
-        for (name, cfg) in banks {
+        let dt = c.twin.dt;
+        let known_onset =
+            |tr: &Trajectory| onset_step(tr.fault_onset_s.unwrap_or(c.bank.known_onset_s), dt);
+        for (name, cfg, known) in banks {
             let bar = p.bar(trajectories.len(), name);
-            let verdicts = run_bank(
+            let verdicts = run_bank_with_onsets(
                 &surrogate,
                 &SurrogateInput { diagnosed: m },
                 &cfg,
                 m,
                 trajectories,
+                known.then_some(&known_onset as &(dyn Fn(&Trajectory) -> usize + Sync)),
                 &|| bar.inc(1),
             )?;
             bar.finish_and_clear();
@@ -1163,18 +1016,25 @@ pub(crate) fn evaluate_all(
                 "onset".into(),
                 serde_json::to_value(onset_stats(&rows)).expect("serializable"),
             );
-            let online = online_stats(
-                &surrogate,
-                &SurrogateInput { diagnosed: m },
-                &cfg,
-                m,
-                c.twin.dt,
-                trajectories,
-            )?;
             metrics.extra.insert(
-                "online".into(),
-                serde_json::to_value(online).expect("serializable"),
+                "protocols".into(),
+                protocol_counts(&cfg, trajectories, &verdicts, m),
             );
+            // The online bank starts its stuck observers at the alarm.
+            if cfg.onset == twinfault_filter::OnsetSource::Detection {
+                let online = online_stats(
+                    &surrogate,
+                    &SurrogateInput { diagnosed: m },
+                    &cfg,
+                    m,
+                    c.twin.dt,
+                    trajectories,
+                )?;
+                metrics.extra.insert(
+                    "online".into(),
+                    serde_json::to_value(online).expect("serializable"),
+                );
+            }
             methods.insert(name.to_string(), metrics);
             timing.push(Timing {
                 what: name.into(),
@@ -1238,6 +1098,14 @@ pub(crate) fn evaluate_all(
             metrics.extra.insert(
                 "evaluated_trajectories".into(),
                 serde_json::json!(chosen.len()),
+            );
+            metrics.extra.insert(
+                "onset".into(),
+                serde_json::to_value(onset_stats(&rows)).expect("serializable"),
+            );
+            metrics.extra.insert(
+                "protocols".into(),
+                protocol_counts(cfg, &chosen, &verdicts, m),
             );
             methods.insert(method::MEKF_PHYSICS.to_string(), metrics);
             timing.push(Timing {
@@ -1450,6 +1318,34 @@ pub(crate) fn evaluate_all(
         predictions,
         timing,
         traces,
+    })
+}
+
+/// Correct decisions of a bank's verdicts under both decision protocols (detect-then-isolate
+/// with the calibrated level, and the lowest score over all observers), and the kept one.
+fn protocol_counts(
+    cfg: &BankConfig,
+    trajectories: &[&Trajectory],
+    verdicts: &[crate::evaluate::BankVerdict],
+    m: usize,
+) -> serde_json::Value {
+    let count = |rule: DecisionRule| {
+        trajectories
+            .iter()
+            .zip(verdicts)
+            .filter(|(tr, v)| {
+                let d = &v.diagnosis;
+                d.modes
+                    .get(d.decide(rule))
+                    .is_some_and(|&mode| mode_label(mode, m) == tr.label)
+            })
+            .count()
+    };
+    serde_json::json!({
+        "detect_then_isolate": count(DecisionRule::Threshold),
+        "argmin_all": count(DecisionRule::ArgminAll),
+        "n": trajectories.len(),
+        "kept": cfg.decision,
     })
 }
 

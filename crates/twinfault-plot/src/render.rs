@@ -166,6 +166,7 @@ pub(crate) fn method_colour(method: &str, fallback: usize) -> RGBColor {
         method::MEKF_PHYSICS => PALETTE[1],
         method::LSTM_CLASSIFIER => PALETTE[2],
         method::MEKF_SURROGATE_AUGMENTED => PALETTE[4],
+        method::MEKF_SURROGATE_KNOWN_ONSET => PALETTE[9],
         "twin_generation" => PALETTE[3],
         _ => colour(5 + fallback),
     }

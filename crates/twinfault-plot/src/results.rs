@@ -8,7 +8,7 @@ use twinfault_experiments::results::{
 };
 
 use crate::error::PlotError;
-use crate::figures::{accuracy, confusion, residuals, series, sweep, timing};
+use crate::figures::{accuracy, confusion, onset, residuals, series, sweep, timing};
 use crate::render::file_part;
 
 /// Reads `path` as text; `None` if it does not exist (any other I/O error is an error).
@@ -96,6 +96,7 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         }
     }
     keep(accuracy::accuracy(&out, &metrics)?);
+    keep(onset::onset(&out, &metrics)?);
     if let Some(rows) = &timing_rows {
         keep(timing::timing(&out, rows)?);
     }

@@ -586,9 +586,21 @@ fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u32) -> Resu
             Ok(())
         })
     })?;
+    let onset_observers =
+        if bank.standard.onset == twinfault_filter::OnsetSource::LikelihoodChangePoint {
+            let stuck = bank
+                .standard
+                .modes
+                .iter()
+                .filter(|m| matches!(m, twinfault_filter::Mode::Stuck { .. }))
+                .count();
+            format!(" and {stuck} onset observers")
+        } else {
+            String::new()
+        };
     println!(
-        "surrogate bank ({} observers): {:.2} ms per 1000-step trajectory on one core \
-         ({of_rounds}, {:.2}-{:.2})",
+        "surrogate bank ({} observers{onset_observers}): {:.2} ms per 1000-step trajectory on \
+         one core ({of_rounds}, {:.2}-{:.2})",
         bank.standard.modes.len(),
         surrogate_s * 1e3,
         low * 1e3,

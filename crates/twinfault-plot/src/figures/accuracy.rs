@@ -22,6 +22,7 @@ pub(crate) fn method_order<'a>(names: impl IntoIterator<Item = &'a String>) -> V
     use twinfault_experiments::results::method::*;
     let known = [
         MEKF_SURROGATE,
+        MEKF_SURROGATE_KNOWN_ONSET,
         MEKF_SURROGATE_AUGMENTED,
         MEKF_PHYSICS,
         LSTM_CLASSIFIER,

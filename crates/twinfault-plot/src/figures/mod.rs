@@ -2,6 +2,7 @@
 
 pub(crate) mod accuracy;
 pub(crate) mod confusion;
+pub(crate) mod onset;
 pub(crate) mod residuals;
 pub(crate) mod series;
 pub(crate) mod sweep;

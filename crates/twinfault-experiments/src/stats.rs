@@ -1,0 +1,56 @@
+//! Summary statistics with one documented convention each.
+
+/// The median with NumPy's convention: the middle value of the sorted sample, or the mean of the
+/// two middle values for an even count; `None` for an empty sample. NaN sorts last.
+pub fn median(values: &[f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+/// The mean and its standard error (sample standard deviation with `n − 1`, over `√n`; 0 for
+/// fewer than two values); `(NaN, NaN)` for an empty sample.
+pub fn mean_and_se(values: &[f64]) -> (f64, f64) {
+    let n = values.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = values.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (mean, 0.0);
+    }
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    (mean, (var / n as f64).sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_follows_numpy() {
+        assert_eq!(median(&[]), None);
+        assert_eq!(median(&[3.0]), Some(3.0));
+        assert_eq!(median(&[4.0, 1.0, 3.0]), Some(3.0));
+        // numpy.median([1, 2, 3, 10]) == 2.5
+        assert_eq!(median(&[10.0, 1.0, 3.0, 2.0]), Some(2.5));
+    }
+
+    #[test]
+    fn mean_and_standard_error() {
+        let (m, se) = mean_and_se(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        // sd = sqrt(5/3), se = sd / 2
+        assert!((se - (5.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-15);
+        assert_eq!(mean_and_se(&[7.0]), (7.0, 0.0));
+        assert!(mean_and_se(&[]).0.is_nan());
+    }
+}
