@@ -1020,8 +1020,8 @@ pub(crate) fn evaluate_all(
                 "protocols".into(),
                 protocol_counts(&cfg, trajectories, &verdicts, m),
             );
-            // The online bank starts its stuck observers at the alarm.
-            if cfg.onset == twinfault_filter::OnsetSource::Detection {
+            // The online bank starts its stuck observers at the alarm (never at a known onset).
+            if !known && cfg.onset == twinfault_filter::OnsetSource::Detection {
                 let online = online_stats(
                     &surrogate,
                     &SurrogateInput { diagnosed: m },
