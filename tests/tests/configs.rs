@@ -129,6 +129,15 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &with("[bank.filter]\nonset = \"whenever\""),
             &["onset", "likelihood_change_point"],
         ),
+        // A misspelt key gets the closest allowed one as a hint; a far-off one gets none.
+        (
+            &with("[bank]\nq_scale_gird = [1.0]"),
+            &["q_scale_gird", "did you mean `q_scale_grid`?"],
+        ),
+        (
+            &with("[surrogate]\nepocs = 3"),
+            &["epocs", "did you mean `epochs`?"],
+        ),
         (
             &with("[twin.servo]\ndelay_s = -0.01"),
             &["twin.servo.delay_s", "allowed range"],
@@ -179,4 +188,11 @@ fn malformed_configs_are_refused_with_the_key_named() {
             );
         }
     }
+}
+
+#[test]
+fn no_hint_for_a_key_unlike_any_allowed_one() {
+    let err = error_of(&with("[bank]\nbanana = 1"));
+    assert!(err.contains("banana"), "{err}");
+    assert!(!err.contains("did you mean"), "{err}");
 }

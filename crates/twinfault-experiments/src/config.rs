@@ -344,8 +344,10 @@ impl ExperimentConfig {
     /// Parses and validates TOML text; `path` locates relative paths and names the file in errors.
     pub fn from_toml(text: &str, path: &Path) -> Result<Experiment, ExperimentError> {
         let mut config: ExperimentConfig =
-            toml::from_str(text).map_err(|source| ExperimentError::Parse {
+            toml::from_str(text).map_err(|source: toml::de::Error| ExperimentError::Parse {
                 path: path.to_path_buf(),
+                hint: did_you_mean(source.message())
+                    .map_or(String::new(), |k| format!(" (did you mean `{k}`?)")),
                 source: Box::new(source),
             })?;
         let base = path.parent().unwrap_or(Path::new("."));
@@ -579,6 +581,44 @@ fn section(
     }
 }
 
+/// For serde's "unknown field `x`, expected one of `a`, `b`" (or "expected `a` or `b`"), the
+/// allowed key closest to `x` by edit distance, when it is close enough to be a misspelling
+/// (at most a third of the key's length, and at least 1 edit, apart).
+pub fn did_you_mean(message: &str) -> Option<String> {
+    let rest = message.strip_prefix("unknown field `")?;
+    let (unknown, rest) = rest.split_once('`')?;
+    let allowed: Vec<&str> = rest
+        .split('`')
+        .skip(1)
+        .step_by(2)
+        .filter(|k| !k.is_empty())
+        .collect();
+    let (best, distance) = allowed
+        .iter()
+        .map(|k| (*k, edit_distance(unknown, k)))
+        .min_by_key(|&(_, d)| d)?;
+    let limit = (unknown.chars().count() / 3).max(1);
+    (distance <= limit).then(|| best.to_string())
+}
+
+/// Levenshtein distance over characters.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diagonal = row[0];
+        row[0] = i + 1;
+        for (j, &cb) in b.iter().enumerate() {
+            let above = row[j + 1];
+            row[j + 1] = (above + 1)
+                .min(row[j] + 1)
+                .min(diagonal + usize::from(ca != cb));
+            diagonal = above;
+        }
+    }
+    row[b.len()]
+}
+
 fn resolve(base: &Path, p: &Path) -> PathBuf {
     if p.is_absolute() {
         p.to_path_buf()
@@ -620,5 +660,20 @@ impl Experiment {
     pub fn resolved_toml(&self) -> String {
         toml::to_string_pretty(&self.config)
             .unwrap_or_else(|e| format!("# cannot serialize: {e}\n"))
+    }
+}
+
+#[cfg(test)]
+mod hint_tests {
+    use super::did_you_mean;
+
+    #[test]
+    fn closest_allowed_key_of_serde_messages() {
+        let many = "unknown field `trim_gird`, expected one of `filter`, `trim_grid`, `q_scale`";
+        assert_eq!(did_you_mean(many).as_deref(), Some("trim_grid"));
+        let two = "unknown field `fold_x`, expected `selection_folds` or `folds_x`";
+        assert_eq!(did_you_mean(two).as_deref(), Some("folds_x"));
+        assert_eq!(did_you_mean("unknown field `zzz`, expected `abc`"), None);
+        assert_eq!(did_you_mean("invalid type: string, expected f64"), None);
     }
 }

@@ -18,10 +18,12 @@ pub enum ExperimentError {
         source: std::io::Error,
     },
     /// The TOML does not parse or has unknown or mistyped keys (the source names line and key).
-    #[error("{path}: invalid experiment configuration")]
+    #[error("{path}: invalid experiment configuration{hint}")]
     Parse {
         /// The configuration file.
         path: PathBuf,
+        /// For a misspelt key, ` (did you mean `…`?)` with the closest allowed key; else empty.
+        hint: String,
         /// The TOML error, with line, column and key.
         #[source]
         source: Box<toml::de::Error>,
