@@ -330,15 +330,71 @@ pub struct Experiment {
     pub robot: RobotModel,
     /// The conditions of the generated labels.
     pub conditions: Vec<Condition>,
+    /// Where the configuration came from: the files it extends and the overrides applied.
+    pub provenance: ConfigProvenance,
 }
+
+/// How a configuration was assembled (recorded in `config.resolved.toml` and `metrics.json`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ConfigProvenance {
+    /// The files the configuration extends, nearest first (`extends = "..."`).
+    #[serde(default)]
+    pub extends: Vec<PathBuf>,
+    /// The `--set KEY=VALUE` overrides, in the order applied.
+    #[serde(default)]
+    pub overrides: Vec<String>,
+    /// The git commit of the source tree the binary ran from, when known.
+    #[serde(default)]
+    pub source_commit: Option<String>,
+}
+
+/// The key of a configuration that names the file it extends (relative to itself).
+pub const EXTENDS_KEY: &str = "extends";
 
 impl ExperimentConfig {
     /// Reads, validates and resolves an experiment file.
     pub fn load(path: &Path) -> Result<Experiment, ExperimentError> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            ExperimentError::io(path, "cannot read the experiment configuration", e)
-        })?;
-        Self::from_toml(&text, path)
+        Self::load_with(path, &[])
+    }
+
+    /// [`load`](Self::load) with `extends` resolved and `overrides` (`section.key=value`, the
+    /// value in TOML syntax, a bare word taken as a string) merged in before the configuration
+    /// is checked, so they meet the same unknown-key and range checks as the file.
+    pub fn load_with(path: &Path, overrides: &[String]) -> Result<Experiment, ExperimentError> {
+        let text = read_config(path)?;
+        let table = parse_table(&text, path)?;
+        if !table.contains_key(EXTENDS_KEY) && overrides.is_empty() {
+            // The plain path keeps TOML's line and column in every error.
+            let mut exp = Self::from_toml(&text, path)?;
+            exp.provenance.source_commit = source_commit();
+            return Ok(exp);
+        }
+        let mut extends = Vec::new();
+        let mut table = resolve_extends(table, path, &mut extends)?;
+        for o in overrides {
+            apply_override(&mut table, o, path)?;
+        }
+        let mut config: ExperimentConfig =
+            table
+                .try_into()
+                .map_err(|source: toml::de::Error| ExperimentError::Parse {
+                    path: path.to_path_buf(),
+                    hint: did_you_mean(source.message())
+                        .map_or(String::new(), |k| format!(" (did you mean `{k}`?)")),
+                    source: Box::new(source),
+                })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        config.robot.urdf = resolve(base, &config.robot.urdf);
+        if let Some(real) = &mut config.real {
+            real.recordings = resolve(base, &real.recordings);
+        }
+        let mut exp = config.check(path)?;
+        exp.provenance = ConfigProvenance {
+            extends,
+            overrides: overrides.to_vec(),
+            source_commit: source_commit(),
+        };
+        Ok(exp)
     }
 
     /// Parses and validates TOML text; `path` locates relative paths and names the file in errors.
@@ -565,6 +621,7 @@ impl ExperimentConfig {
             path: path.to_path_buf(),
             robot,
             conditions,
+            provenance: ConfigProvenance::default(),
         })
     }
 }
@@ -619,6 +676,144 @@ fn edit_distance(a: &str, b: &str) -> usize {
     row[b.len()]
 }
 
+fn read_config(path: &Path) -> Result<String, ExperimentError> {
+    std::fs::read_to_string(path)
+        .map_err(|e| ExperimentError::io(path, "cannot read the experiment configuration", e))
+}
+
+fn parse_table(text: &str, path: &Path) -> Result<toml::Table, ExperimentError> {
+    text.parse::<toml::Table>()
+        .map_err(|source| ExperimentError::Parse {
+            path: path.to_path_buf(),
+            hint: String::new(),
+            source: Box::new(source),
+        })
+}
+
+/// The paths inside a configuration, relative to its own file.
+const PATH_KEYS: [(&str, &str); 2] = [("robot", "urdf"), ("real", "recordings")];
+
+/// `table` with the chain of files it extends merged under it (the nearer file wins, tables
+/// merge key by key), their relative paths made absolute against their own files; `chain`
+/// receives the files in order.
+fn resolve_extends(
+    mut table: toml::Table,
+    path: &Path,
+    chain: &mut Vec<PathBuf>,
+) -> Result<toml::Table, ExperimentError> {
+    let base_dir = path.parent().unwrap_or(Path::new("."));
+    absolutize_paths(&mut table, base_dir);
+    let Some(parent) = table.remove(EXTENDS_KEY) else {
+        return Ok(table);
+    };
+    let Some(parent) = parent.as_str() else {
+        return Err(ExperimentError::invalid(
+            path,
+            EXTENDS_KEY,
+            format!("{parent}: expected the path of another configuration, as a string"),
+        ));
+    };
+    let parent = resolve(base_dir, Path::new(parent));
+    if parent == path || chain.contains(&parent) {
+        return Err(ExperimentError::invalid(
+            path,
+            EXTENDS_KEY,
+            format!("{}: extends itself (a cycle)", parent.display()),
+        ));
+    }
+    if !parent.is_file() {
+        return Err(ExperimentError::invalid(
+            path,
+            EXTENDS_KEY,
+            format!("{}: no such configuration file", parent.display()),
+        ));
+    }
+    chain.push(parent.clone());
+    let text = read_config(&parent)?;
+    let base = resolve_extends(parse_table(&text, &parent)?, &parent, chain)?;
+    Ok(merge(base, table))
+}
+
+fn absolutize_paths(table: &mut toml::Table, dir: &Path) {
+    for (section, key) in PATH_KEYS {
+        if let Some(toml::Value::Table(t)) = table.get_mut(section)
+            && let Some(toml::Value::String(p)) = t.get_mut(key)
+        {
+            *p = resolve(dir, Path::new(p.as_str()))
+                .to_string_lossy()
+                .into_owned();
+        }
+    }
+}
+
+/// `over` laid on `base`: tables merge key by key, anything else replaces.
+fn merge(mut base: toml::Table, over: toml::Table) -> toml::Table {
+    for (k, v) in over {
+        match (base.remove(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => {
+                base.insert(k, toml::Value::Table(merge(b, o)));
+            }
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+    base
+}
+
+/// Sets `section.key=value` in `table`; the value is parsed as TOML, a bare word is a string.
+fn apply_override(table: &mut toml::Table, o: &str, path: &Path) -> Result<(), ExperimentError> {
+    let bad = |problem: String| ExperimentError::invalid(path, format!("--set {o}"), problem);
+    let Some((key, value)) = o.split_once('=') else {
+        return Err(bad("expected KEY=VALUE, e.g. bank.q_scale=2.0".into()));
+    };
+    let parts: Vec<&str> = key.trim().split('.').map(str::trim).collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(bad(format!(
+            "`{key}`: expected a dotted key such as bank.q_scale"
+        )));
+    }
+    let value = value.trim();
+    let value = match format!("v = {value}").parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(value.into())),
+        Err(_) => toml::Value::String(value.into()),
+    };
+    let Some((last, sections)) = parts.split_last() else {
+        return Err(bad("expected a key".into()));
+    };
+    let mut at = table;
+    for (i, part) in sections.iter().enumerate() {
+        let entry = at
+            .entry((*part).to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        match entry {
+            toml::Value::Table(t) => at = t,
+            other => {
+                return Err(bad(format!(
+                    "`{}` is a {}, not a section",
+                    parts[..=i].join("."),
+                    other.type_str()
+                )));
+            }
+        }
+    }
+    at.insert((*last).to_string(), value);
+    Ok(())
+}
+
+/// `git rev-parse HEAD` of the source tree this binary was built from, when it is a git
+/// checkout and git is installed.
+fn source_commit() -> Option<String> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(dir)
+        .output()
+        .ok()?;
+    let commit = String::from_utf8(out.stdout).ok()?.trim().to_string();
+    (out.status.success() && commit.len() == 40).then_some(commit)
+}
+
 fn resolve(base: &Path, p: &Path) -> PathBuf {
     if p.is_absolute() {
         p.to_path_buf()
@@ -658,7 +853,18 @@ impl Experiment {
 
     /// The configuration as TOML (for `config.resolved.toml`).
     pub fn resolved_toml(&self) -> String {
-        toml::to_string_pretty(&self.config)
+        let mut head = String::new();
+        let p = &self.provenance;
+        for e in &p.extends {
+            head.push_str(&format!("# extends: {}\n", e.display()));
+        }
+        for o in &p.overrides {
+            head.push_str(&format!("# --set {o}\n"));
+        }
+        if let Some(c) = &p.source_commit {
+            head.push_str(&format!("# source commit: {c}\n"));
+        }
+        head + &toml::to_string_pretty(&self.config)
             .unwrap_or_else(|e| format!("# cannot serialize: {e}\n"))
     }
 }

@@ -143,6 +143,9 @@ pub struct Metrics {
     pub stage_seconds: BTreeMap<String, f64>,
     /// The twinfault version.
     pub version: String,
+    /// How the configuration was assembled: files extended, `--set` overrides, source commit.
+    #[serde(default)]
+    pub provenance: crate::config::ConfigProvenance,
 }
 
 /// One row of `predictions.csv`.

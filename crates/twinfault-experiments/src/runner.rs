@@ -1314,6 +1314,7 @@ pub(crate) fn evaluate_all(
             calibration: calibration_json,
             stage_seconds: BTreeMap::new(),
             version: env!("CARGO_PKG_VERSION").to_string(),
+            provenance: exp.provenance.clone(),
         },
         predictions,
         timing,

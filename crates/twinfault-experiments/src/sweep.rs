@@ -74,6 +74,7 @@ pub fn run_sweep(
             calibration: serde_json::Value::Null,
             stage_seconds,
             version: env!("CARGO_PKG_VERSION").to_string(),
+            provenance: exp.provenance.clone(),
         },
         predictions,
         timing,

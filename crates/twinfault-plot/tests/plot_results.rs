@@ -64,6 +64,7 @@ fn metrics() -> Metrics {
         calibration: serde_json::Value::Null,
         stage_seconds: BTreeMap::new(),
         version: "test".into(),
+        provenance: Default::default(),
     }
 }
 

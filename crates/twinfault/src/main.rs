@@ -40,6 +40,10 @@ enum Command {
         /// classifier, calibrate, evaluate. May be repeated.
         #[arg(long, value_name = "STAGE")]
         force: Vec<String>,
+        /// Override a configuration value before it is checked, in TOML syntax (a bare word is a
+        /// string), e.g. `--set bank.q_scale=2.0 --set classifier.seeds=[1,2]`. May be repeated.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
         /// Where `NAME/` results are written.
         #[arg(long, default_value = "results")]
         results_dir: PathBuf,
@@ -57,6 +61,9 @@ enum Command {
         /// Output dataset directory (default: `data/NAME`).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Override a configuration value before it is checked (see `run --set`).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
         /// No progress bar.
         #[arg(short, long)]
         quiet: bool,
@@ -173,11 +180,17 @@ fn real_main() -> Result<()> {
         Command::Run {
             config,
             force,
+            set,
             results_dir,
             runs_dir,
             quiet,
-        } => run(&config, &force, results_dir, runs_dir, quiet),
-        Command::Generate { config, out, quiet } => generate(&config, out, quiet),
+        } => run(&config, &force, &set, results_dir, runs_dir, quiet),
+        Command::Generate {
+            config,
+            out,
+            set,
+            quiet,
+        } => generate(&config, out, &set, quiet),
         Command::Inspect { dir } => {
             let data = Dataset::read(&dir)?;
             print!("{}", Summary::of(&data));
@@ -268,11 +281,12 @@ fn real_main() -> Result<()> {
 fn run(
     config: &Path,
     force: &[String],
+    set: &[String],
     results_dir: PathBuf,
     runs_dir: PathBuf,
     quiet: bool,
 ) -> Result<()> {
-    let exp = ExperimentConfig::load(config)?;
+    let exp = ExperimentConfig::load_with(config, set)?;
     let mut stages = Vec::new();
     for f in force {
         match Stage::from_name(f) {
@@ -340,8 +354,8 @@ fn summary_table(metrics: &twinfault_experiments::results::Metrics) -> String {
     s
 }
 
-fn generate(config: &Path, out: Option<PathBuf>, quiet: bool) -> Result<()> {
-    let exp = ExperimentConfig::load(config)?;
+fn generate(config: &Path, out: Option<PathBuf>, set: &[String], quiet: bool) -> Result<()> {
+    let exp = ExperimentConfig::load_with(config, set)?;
     let out = out.unwrap_or_else(|| PathBuf::from("data").join(&exp.config.name));
     let n = exp.conditions.len() * exp.config.dataset.per_label;
     let bar = if quiet {
