@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod cache;
+pub mod compare;
 pub mod config;
 pub mod datasets;
 pub mod diagnose;

@@ -110,6 +110,17 @@ enum Command {
         #[arg(long, value_enum, default_value_t = BankArg::Standard)]
         bank: BankArg,
     },
+    /// Compare two results directories method by method on the same trajectories: counts, the
+    /// difference and McNemar's exact test on the paired decisions.
+    Compare {
+        /// The first results directory (A), e.g. `results/paper`.
+        a: PathBuf,
+        /// The second results directory (B).
+        b: PathBuf,
+        /// Also write the table as Markdown to this file.
+        #[arg(long)]
+        markdown: Option<PathBuf>,
+    },
     /// Replay the healthy real runs' commands in the twin and measure the sim-to-real gap.
     Fidelity {
         /// The experiment configuration (its `[real]` section names the recordings).
@@ -218,6 +229,15 @@ fn real_main() -> Result<()> {
             data.write(&out)?;
             print!("{}", Summary::of(&data));
             println!("\nwritten to {}", out.display());
+            Ok(())
+        }
+        Command::Compare { a, b, markdown } => {
+            let comparison = twinfault_experiments::compare::compare(&a, &b)?;
+            print!("{comparison}");
+            if let Some(path) = markdown {
+                twinfault_data::write_file_atomic(&path, comparison.markdown().as_bytes())
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
             Ok(())
         }
         Command::Diagnose {
