@@ -155,8 +155,14 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         assert!(w >= 400 && h >= 300, "{}: {w}x{h}", f.display());
     }
 
-    // A rerun comes from the cache.
+    // A rerun comes from the cache, and keeps the hand-written notes of the results folder.
+    let notes = summary.results.join("NOTES.md");
+    std::fs::write(&notes, "# what we learnt\n").unwrap();
     let again = twinfault_experiments::run(&exp, &opts).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(&notes).unwrap(),
+        "# what we learnt\n"
+    );
     for (stage, _, outcome) in &again.stages {
         assert_eq!(
             *outcome,

@@ -306,6 +306,21 @@ pub mod files {
     pub const FIDELITY: &str = "fidelity.csv";
     /// Figures folder.
     pub const FIGURES: &str = "figures";
+    /// Hand-written notes on the results (the run never writes it, and keeps it across reruns).
+    pub const NOTES: &str = "NOTES.md";
+}
+
+/// Copies the hand-written [`files::NOTES`] of the results directory `previous` (if it has one)
+/// into `staged`, the directory that is about to replace it.
+pub fn keep_notes(previous: &Path, staged: &Path) -> Result<(), ExperimentError> {
+    let from = previous.join(files::NOTES);
+    if !from.is_file() {
+        return Ok(());
+    }
+    let to = staged.join(files::NOTES);
+    std::fs::copy(&from, &to)
+        .map(|_| ())
+        .map_err(|e| ExperimentError::io(&to, "cannot carry the notes over", e))
 }
 
 fn fmt_opt(v: Option<f64>) -> String {

@@ -874,6 +874,7 @@ fn run_single(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, Experim
         std::fs::copy(entry.path(), &to)
             .map_err(|e| ExperimentError::io(&to, "cannot copy the results", e))?;
     }
+    crate::results::keep_notes(&results, staged.path())?;
     staged.commit()?;
     let metrics: Metrics = crate::results::read_json(&results.join(files::METRICS))?;
     Ok(RunSummary {

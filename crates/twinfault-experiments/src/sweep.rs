@@ -81,6 +81,7 @@ pub fn run_sweep(
         traces,
     };
     output.write(staged.path(), exp)?;
+    crate::results::keep_notes(&results, staged.path())?;
     staged.commit()?;
     Ok(RunSummary {
         models: opts.runs_dir.join(&name),
