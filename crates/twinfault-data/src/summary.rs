@@ -34,7 +34,7 @@ impl Summary {
     pub fn of(data: &Dataset) -> Self {
         let m = &data.manifest;
         let header = format!(
-            "source {:?}, robot {} ({} joints, {} diagnosed), {} trajectories x {} steps at dt = {} s",
+            "source: {}, robot {} ({} joints, {} diagnosed), {} trajectories x {} steps at dt = {} s",
             m.source,
             m.robot.name,
             m.robot.joints.len(),

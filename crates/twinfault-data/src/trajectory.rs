@@ -191,6 +191,15 @@ pub enum Source {
     Real,
 }
 
+impl std::fmt::Display for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Source::Twin => "digital twin (simulated)",
+            Source::Real => "real robot (recordings)",
+        })
+    }
+}
+
 /// The robot a dataset belongs to.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

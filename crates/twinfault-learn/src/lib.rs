@@ -62,6 +62,7 @@ pub mod backend;
 pub mod classifier;
 mod error;
 mod kernel;
+mod log;
 mod lstm;
 pub mod surrogate;
 

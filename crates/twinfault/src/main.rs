@@ -20,6 +20,9 @@ use twinfault_robot::{ChainSpec, RobotModel};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Worker threads for the banks, the twin and training (default: one per core).
+    #[arg(long, global = true, value_name = "N")]
+    threads: Option<usize>,
 }
 
 /// `diagnose --bank`.
@@ -187,6 +190,15 @@ fn main() {
 
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            bail!("--threads 0: expected at least 1 thread");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("--threads: cannot start the thread pool")?;
+    }
     match cli.command {
         Command::Run {
             config,

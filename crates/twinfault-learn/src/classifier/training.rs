@@ -189,10 +189,12 @@ pub fn train_classifier(
             elapsed_s: start.elapsed().as_secs_f64(),
         };
         history.push(stats_e);
-        bar.set_message(format!(
+        let line = format!(
             "loss {:.3} acc {:.3} val loss {:.3} val acc {:.3}",
             stats_e.train_loss, stats_e.train_accuracy, val_loss, val_accuracy
-        ));
+        );
+        crate::log::epoch(config.quiet, "classifier", epoch, config.epochs, &line);
+        bar.set_message(line);
         bar.inc(1);
         if best.as_ref().is_none_or(|b| val_loss < b.0) {
             best = Some((val_loss, val_accuracy, epoch, valid));

@@ -202,10 +202,12 @@ pub fn train_surrogate(
             elapsed_s: start.elapsed().as_secs_f64(),
         };
         history.push(stats);
-        bar.set_message(format!(
+        let line = format!(
             "loss {:.4} (1-step {:.4}, rollout {:.4}) val {:.4}",
             stats.train_loss, train_one_step, train_rollout, val_loss
-        ));
+        );
+        crate::log::epoch(config.quiet, "surrogate", epoch, config.epochs, &line);
+        bar.set_message(line);
         bar.inc(1);
         let improved = best.as_ref().is_none_or(|(b, _, _)| val_loss < *b);
         if improved {
