@@ -8,6 +8,7 @@ mod armpi;
 mod atomic;
 mod dataset_dir;
 mod error;
+pub mod log;
 mod parquet_io;
 mod summary;
 mod trajectory;

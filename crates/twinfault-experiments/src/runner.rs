@@ -164,8 +164,28 @@ impl Progress {
 
     fn say(&self, msg: impl AsRef<str>) {
         if !self.quiet {
-            eprintln!("{}", msg.as_ref());
+            twinfault_data::log::event("message", msg.as_ref(), &[]);
         }
+    }
+
+    /// One line per finished stage: whether it was computed or came from the cache.
+    fn stage(&self, name: &str, seconds: f64, outcome: &StageOutcome) {
+        if self.quiet {
+            return;
+        }
+        let how = match outcome {
+            StageOutcome::Cached => "cached",
+            _ => "computed",
+        };
+        twinfault_data::log::event(
+            "stage",
+            &format!("stage {name}: {how} in {seconds:.1} s"),
+            &[
+                ("stage", name.into()),
+                ("outcome", how.into()),
+                ("seconds", seconds.into()),
+            ],
+        );
     }
 }
 
@@ -286,7 +306,9 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
         })?;
     let twin = Dataset::read(&gen_dir.join("dataset"))?;
     let generate_meta: GenerateMeta = read_meta(&gen_dir)?;
-    stages.push(("generate".into(), t0.elapsed().as_secs_f64(), outcome));
+    let seconds = t0.elapsed().as_secs_f64();
+    p.stage("generate", seconds, &outcome);
+    stages.push(("generate".into(), seconds, outcome));
     keys.insert("generate".into(), gen_key.clone());
 
     // import
@@ -323,7 +345,9 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
             keys.insert(format!("import-{}", policy.name()), key);
         }
     }
-    stages.push(("import".into(), t0.elapsed().as_secs_f64(), import_outcome));
+    let seconds = t0.elapsed().as_secs_f64();
+    p.stage("import", seconds, &import_outcome);
+    stages.push(("import".into(), seconds, import_outcome));
 
     let splits = split(&twin.trajectories, exp);
     let train = subset(&twin, &splits.train);
@@ -349,7 +373,9 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
     )?;
     let surrogate = Surrogate::load(&sur_dir.join("model"))?;
     let report: twinfault_learn::surrogate::TrainReport = read_meta(&sur_dir)?;
-    stages.push(("surrogate".into(), t0.elapsed().as_secs_f64(), outcome));
+    let seconds = t0.elapsed().as_secs_f64();
+    p.stage("surrogate", seconds, &outcome);
+    stages.push(("surrogate".into(), seconds, outcome));
     keys.insert("surrogate".into(), sur_key.clone());
 
     // classifier
@@ -427,7 +453,9 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
         classifier = Some((model, meta));
         keys.insert("classifier".into(), cls_key);
     }
-    stages.push(("classifier".into(), t0.elapsed().as_secs_f64(), cls_outcome));
+    let seconds = t0.elapsed().as_secs_f64();
+    p.stage("classifier", seconds, &cls_outcome);
+    stages.push(("classifier".into(), seconds, cls_outcome));
 
     // calibrate
     let t0 = Instant::now();
@@ -467,7 +495,9 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
         },
     )?;
     let bank: BankModels = crate::results::read_json(&cal_dir.join(BANK_FILE))?;
-    stages.push(("calibrate".into(), t0.elapsed().as_secs_f64(), outcome));
+    let seconds = t0.elapsed().as_secs_f64();
+    p.stage("calibrate", seconds, &outcome);
+    stages.push(("calibrate".into(), seconds, outcome));
     keys.insert("calibrate".into(), cal_key);
 
     Ok(Prepared {
@@ -817,6 +847,7 @@ fn process_variances(cov: &twinfault_filter::Covariance, n: usize) -> Vec<f64> {
 
 fn run_single(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, ExperimentError> {
     let start = Instant::now();
+    let p = Progress { quiet: opts.quiet };
     let prepared = prepare(exp, opts)?;
     let c = &exp.config;
     let models = opts.runs_dir.join(&c.name).join("models");
@@ -858,7 +889,9 @@ fn run_single(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, Experim
             output.write(dir, exp)
         },
     )?;
-    stages.push(("evaluate".into(), t0.elapsed().as_secs_f64(), outcome));
+    let seconds = t0.elapsed().as_secs_f64();
+    p.stage("evaluate", seconds, &outcome);
+    stages.push(("evaluate".into(), seconds, outcome));
     // results/NAME is a copy of the evaluate stage's output, replaced in one rename.
     let results = opts.results_dir.join(&c.name);
     let staged = StagedDir::new(&results)?;

@@ -23,6 +23,17 @@ struct Cli {
     /// Worker threads for the banks, the twin and training (default: one per core).
     #[arg(long, global = true, value_name = "N")]
     threads: Option<usize>,
+    /// How progress lines on stderr are written: `text`, or `json` (one JSON object per line:
+    /// `event`, `message`, `unix_s` and the event's fields) for batch logs.
+    #[arg(long, global = true, value_enum, default_value_t = LogArg::Text)]
+    log_format: LogArg,
+}
+
+/// `--log-format`.
+#[derive(Clone, Copy, ValueEnum)]
+enum LogArg {
+    Text,
+    Json,
 }
 
 /// `diagnose --bank`.
@@ -190,6 +201,10 @@ fn main() {
 
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
+    twinfault_data::log::set_format(match cli.log_format {
+        LogArg::Text => twinfault_data::log::LogFormat::Text,
+        LogArg::Json => twinfault_data::log::LogFormat::Json,
+    });
     if let Some(n) = cli.threads {
         if n == 0 {
             bail!("--threads 0: expected at least 1 thread");
