@@ -144,7 +144,38 @@ impl Trajectory {
             .collect()
     }
 
-    /// Checks that the arrays have consistent lengths and finite values; returns what is wrong.
+    /// The first non-finite reading, as "non-finite value NaN in `x` at step 12 (t = 0.12 s)",
+    /// scanning time, then each step's commands, positions and end-effector position.
+    fn first_non_finite(&self) -> Option<String> {
+        let nj = self.n_joints;
+        let say = |column: String, k: usize, v: f64| {
+            let t = self.t.get(k).copied().unwrap_or(f64::NAN);
+            format!("non-finite value {v} in `{column}` at step {k} (t = {t} s)")
+        };
+        if let Some(k) = self.t.iter().position(|v| !v.is_finite()) {
+            return Some(say("t".into(), k, self.t[k]));
+        }
+        for k in 0..self.steps() {
+            for j in 0..nj {
+                let (c, p) = (self.cmd[k * nj + j], self.pos[k * nj + j]);
+                if !c.is_finite() {
+                    return Some(say(format!("cmd_{}", j + 1), k, c));
+                }
+                if !p.is_finite() {
+                    return Some(say(format!("pos_{}", j + 1), k, p));
+                }
+            }
+            for (axis, &v) in ["x", "y", "z"].iter().zip(&self.xyz[k]) {
+                if !v.is_finite() {
+                    return Some(say((*axis).into(), k, v));
+                }
+            }
+        }
+        None
+    }
+
+    /// Checks that the arrays have consistent lengths and finite values; returns what is wrong
+    /// (for a non-finite value: its column, step and time).
     pub fn check(&self) -> Result<(), String> {
         let n = self.steps();
         if n == 0 {
@@ -164,15 +195,8 @@ impl Trajectory {
         if self.xyz.len() != n {
             return Err(format!("{n} steps but {} positions", self.xyz.len()));
         }
-        let finite = self
-            .t
-            .iter()
-            .chain(&self.cmd)
-            .chain(&self.pos)
-            .all(|v| v.is_finite())
-            && self.xyz.iter().flatten().all(|v| v.is_finite());
-        if !finite {
-            return Err("non-finite values".into());
+        if let Some(problem) = self.first_non_finite() {
+            return Err(problem);
         }
         if self.t.windows(2).any(|w| w[1] <= w[0]) {
             return Err("time is not strictly increasing".into());

@@ -119,3 +119,50 @@ fn a_manifest_that_disagrees_with_the_file_is_an_error() {
     let err = Dataset::read(&path).unwrap_err().to_string();
     assert!(err.contains("manifest.json"), "{err}");
 }
+
+#[test]
+fn a_non_finite_reading_is_named_by_trajectory_column_and_step() {
+    let mut t = sample(7, 10, 2);
+    t.xyz[4][2] = f64::NAN;
+    let e = t.check().unwrap_err();
+    assert!(e.contains("NaN in `z` at step 4 (t = 0.04 s)"), "{e}");
+    let mut t = sample(7, 10, 2);
+    t.pos[3 * 2 + 1] = f64::INFINITY;
+    let e = t.check().unwrap_err();
+    assert!(e.contains("inf in `pos_2` at step 3"), "{e}");
+    // A dataset holding it is refused when written, naming the trajectory.
+    let dir = tempfile::tempdir().unwrap();
+    let data = Dataset {
+        manifest: Manifest {
+            schema_version: SCHEMA_VERSION,
+            source: Source::Real,
+            robot: RobotInfo {
+                name: "toy".into(),
+                urdf_sha256: "00".into(),
+                joints: vec!["a".into(), "b".into()],
+                diagnosed: 2,
+                end_effector: "tip".into(),
+            },
+            seed: None,
+            dt: 0.01,
+            steps: 10,
+            labels: label_names(2),
+            counts: BTreeMap::new(),
+            trajectories: 1,
+            faults_post_hoc: true,
+            config: serde_json::Value::Null,
+            provenance: serde_json::Value::Null,
+            version: "test".into(),
+        },
+        trajectories: vec![t],
+    };
+    let e = data.write(&dir.path().join("ds")).unwrap_err().to_string();
+    assert!(
+        e.contains("trajectory 7") && e.contains("`pos_2` at step 3"),
+        "{e}"
+    );
+    assert!(
+        !dir.path().join("ds").exists(),
+        "nothing half-written is left"
+    );
+}
