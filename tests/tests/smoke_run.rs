@@ -41,6 +41,21 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
     let text = std::fs::read_to_string(summary.results.join("metrics.json")).unwrap();
     let m: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(m["experiment"], "smoke");
+    // A first run computes every stage, and says so.
+    for stage in [
+        "generate",
+        "import",
+        "surrogate",
+        "classifier",
+        "calibrate",
+        "evaluate",
+    ] {
+        assert_eq!(
+            m["stage_cached"][stage], false,
+            "{stage}: {}",
+            m["stage_cached"]
+        );
+    }
     let sets = m["test_sets"].as_object().unwrap();
     for set in ["twin_test", "real_2024_10_03"] {
         let s = &sets[set];

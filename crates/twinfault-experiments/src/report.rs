@@ -151,7 +151,12 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
     );
     let _ = writeln!(s, "## Stage times (s)\n");
     for (k, v) in &metrics.stage_seconds {
-        let _ = writeln!(s, "- {k}: {v:.1}");
+        let cached = if metrics.stage_cached.get(k) == Some(&true) {
+            " (from the cache)"
+        } else {
+            ""
+        };
+        let _ = writeln!(s, "- {k}: {v:.1}{cached}");
     }
     s
 }

@@ -138,9 +138,12 @@ pub struct Metrics {
     /// Bank calibration (thresholds).
     #[serde(default)]
     pub calibration: serde_json::Value,
-    /// Wall time per stage (s).
+    /// Wall time per stage (s); a stage that came from the cache took only the time to find it.
     #[serde(default)]
     pub stage_seconds: BTreeMap<String, f64>,
+    /// Per stage, whether it came from the cache in the run that wrote these metrics.
+    #[serde(default)]
+    pub stage_cached: BTreeMap<String, bool>,
     /// The twinfault version.
     pub version: String,
     /// How the configuration was assembled: files extended, `--set` overrides, source commit.

@@ -875,9 +875,12 @@ fn run_single(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, Experim
         forced(opts, Stage::Evaluate),
         |dir| {
             let mut output = evaluate_all(exp, &prepared, opts, &|_| true)?;
-            for (name, secs, _) in &stages {
+            for (name, secs, outcome) in &stages {
                 output.metrics.stage_seconds.insert(name.clone(), *secs);
+                let cached = matches!(outcome, StageOutcome::Cached);
+                output.metrics.stage_cached.insert(name.clone(), cached);
             }
+            output.metrics.stage_cached.insert("evaluate".into(), false);
             output
                 .metrics
                 .stage_seconds
@@ -1347,6 +1350,7 @@ pub(crate) fn evaluate_all(
             twin: twin_json,
             calibration: calibration_json,
             stage_seconds: BTreeMap::new(),
+            stage_cached: BTreeMap::new(),
             version: env!("CARGO_PKG_VERSION").to_string(),
             provenance: exp.provenance.clone(),
         },

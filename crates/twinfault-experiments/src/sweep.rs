@@ -73,6 +73,10 @@ pub fn run_sweep(
             twin: serde_json::json!({ "sweep_xyz_std_m": sweep.xyz_std }),
             calibration: serde_json::Value::Null,
             stage_seconds,
+            stage_cached: stages
+                .iter()
+                .map(|(s, _, o)| (s.clone(), matches!(o, StageOutcome::Cached)))
+                .collect(),
             version: env!("CARGO_PKG_VERSION").to_string(),
             provenance: exp.provenance.clone(),
         },

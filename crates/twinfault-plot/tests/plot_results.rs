@@ -63,6 +63,7 @@ fn metrics() -> Metrics {
         twin: serde_json::json!({}),
         calibration: serde_json::Value::Null,
         stage_seconds: BTreeMap::new(),
+        stage_cached: BTreeMap::new(),
         version: "test".into(),
         provenance: Default::default(),
     }
