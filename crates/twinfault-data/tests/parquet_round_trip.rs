@@ -83,27 +83,7 @@ fn a_manifest_that_disagrees_with_the_file_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ds");
     let mut data = Dataset {
-        manifest: Manifest {
-            schema_version: SCHEMA_VERSION,
-            source: Source::Real,
-            robot: RobotInfo {
-                name: "toy".into(),
-                urdf_sha256: "00".into(),
-                joints: vec!["a".into(), "b".into()],
-                diagnosed: 2,
-                end_effector: "tip".into(),
-            },
-            seed: None,
-            dt: 0.01,
-            steps: 10,
-            labels: label_names(2),
-            counts: BTreeMap::new(),
-            trajectories: 0,
-            faults_post_hoc: true,
-            config: serde_json::Value::Null,
-            provenance: serde_json::Value::Null,
-            version: "test".into(),
-        },
+        manifest: toy_manifest(0),
         trajectories: vec![sample(0, 10, 2), sample(1, 10, 2)],
     };
     data.refresh_counts();
@@ -133,27 +113,7 @@ fn a_non_finite_reading_is_named_by_trajectory_column_and_step() {
     // A dataset holding it is refused when written, naming the trajectory.
     let dir = tempfile::tempdir().unwrap();
     let data = Dataset {
-        manifest: Manifest {
-            schema_version: SCHEMA_VERSION,
-            source: Source::Real,
-            robot: RobotInfo {
-                name: "toy".into(),
-                urdf_sha256: "00".into(),
-                joints: vec!["a".into(), "b".into()],
-                diagnosed: 2,
-                end_effector: "tip".into(),
-            },
-            seed: None,
-            dt: 0.01,
-            steps: 10,
-            labels: label_names(2),
-            counts: BTreeMap::new(),
-            trajectories: 1,
-            faults_post_hoc: true,
-            config: serde_json::Value::Null,
-            provenance: serde_json::Value::Null,
-            version: "test".into(),
-        },
+        manifest: toy_manifest(1),
         trajectories: vec![t],
     };
     let e = data.write(&dir.path().join("ds")).unwrap_err().to_string();
@@ -165,4 +125,29 @@ fn a_non_finite_reading_is_named_by_trajectory_column_and_step() {
         !dir.path().join("ds").exists(),
         "nothing half-written is left"
     );
+}
+
+/// The manifest of a real two-joint toy robot with `trajectories` runs of 10 steps.
+fn toy_manifest(trajectories: usize) -> Manifest {
+    Manifest {
+        schema_version: SCHEMA_VERSION,
+        source: Source::Real,
+        robot: RobotInfo {
+            name: "toy".into(),
+            urdf_sha256: "00".into(),
+            joints: vec!["a".into(), "b".into()],
+            diagnosed: 2,
+            end_effector: "tip".into(),
+        },
+        seed: None,
+        dt: 0.01,
+        steps: 10,
+        labels: label_names(2),
+        counts: BTreeMap::new(),
+        trajectories,
+        faults_post_hoc: true,
+        config: serde_json::Value::Null,
+        provenance: serde_json::Value::Null,
+        version: "test".into(),
+    }
 }

@@ -374,21 +374,10 @@ impl ExperimentConfig {
         for o in overrides {
             apply_override(&mut table, o, path)?;
         }
-        let mut config: ExperimentConfig =
-            table
-                .try_into()
-                .map_err(|source: toml::de::Error| ExperimentError::Parse {
-                    path: path.to_path_buf(),
-                    hint: did_you_mean(source.message())
-                        .map_or(String::new(), |k| format!(" (did you mean `{k}`?)")),
-                    source: Box::new(source),
-                })?;
-        let base = path.parent().unwrap_or(Path::new("."));
-        config.robot.urdf = resolve(base, &config.robot.urdf);
-        if let Some(real) = &mut config.real {
-            real.recordings = resolve(base, &real.recordings);
-        }
-        let mut exp = config.check(path)?;
+        let config: ExperimentConfig = table
+            .try_into()
+            .map_err(|source| parse_error(source, path))?;
+        let mut exp = config.resolved_and_checked(path)?;
         exp.provenance = ConfigProvenance {
             extends,
             overrides: overrides.to_vec(),
@@ -399,19 +388,19 @@ impl ExperimentConfig {
 
     /// Parses and validates TOML text; `path` locates relative paths and names the file in errors.
     pub fn from_toml(text: &str, path: &Path) -> Result<Experiment, ExperimentError> {
-        let mut config: ExperimentConfig =
-            toml::from_str(text).map_err(|source: toml::de::Error| ExperimentError::Parse {
-                path: path.to_path_buf(),
-                hint: did_you_mean(source.message())
-                    .map_or(String::new(), |k| format!(" (did you mean `{k}`?)")),
-                source: Box::new(source),
-            })?;
+        let config: ExperimentConfig =
+            toml::from_str(text).map_err(|source| parse_error(source, path))?;
+        config.resolved_and_checked(path)
+    }
+
+    /// Makes the relative paths absolute against `path`'s folder, then [`check`](Self::check)s.
+    fn resolved_and_checked(mut self, path: &Path) -> Result<Experiment, ExperimentError> {
         let base = path.parent().unwrap_or(Path::new("."));
-        config.robot.urdf = resolve(base, &config.robot.urdf);
-        if let Some(real) = &mut config.real {
+        self.robot.urdf = resolve(base, &self.robot.urdf);
+        if let Some(real) = &mut self.real {
             real.recordings = resolve(base, &real.recordings);
         }
-        config.check(path)
+        self.check(path)
     }
 
     fn check(self, path: &Path) -> Result<Experiment, ExperimentError> {
@@ -676,6 +665,16 @@ fn edit_distance(a: &str, b: &str) -> usize {
     row[b.len()]
 }
 
+/// A TOML error of `path`, with the did-you-mean hint for a misspelt key.
+fn parse_error(source: toml::de::Error, path: &Path) -> ExperimentError {
+    ExperimentError::Parse {
+        path: path.to_path_buf(),
+        hint: did_you_mean(source.message())
+            .map_or(String::new(), |k| format!(" (did you mean `{k}`?)")),
+        source: Box::new(source),
+    }
+}
+
 fn read_config(path: &Path) -> Result<String, ExperimentError> {
     std::fs::read_to_string(path)
         .map_err(|e| ExperimentError::io(path, "cannot read the experiment configuration", e))
@@ -683,11 +682,7 @@ fn read_config(path: &Path) -> Result<String, ExperimentError> {
 
 fn parse_table(text: &str, path: &Path) -> Result<toml::Table, ExperimentError> {
     text.parse::<toml::Table>()
-        .map_err(|source| ExperimentError::Parse {
-            path: path.to_path_buf(),
-            hint: String::new(),
-            source: Box::new(source),
-        })
+        .map_err(|source| parse_error(source, path))
 }
 
 /// The paths inside a configuration, relative to its own file.
