@@ -43,7 +43,8 @@ pub enum DecisionRule {
 
 /// Where the plain [`Mode::Stuck`] observers' onset `τ` (the first held step) comes from.
 ///
-/// In TOML: `"detection"`, `"end_of_run"` or `"likelihood_change_point"`.
+/// In TOML: `"detection"`, `"end_of_run"`, `"likelihood_change_point"` or
+/// `"per_observer_change_point"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OnsetSource {
@@ -60,8 +61,25 @@ pub enum OnsetSource {
     /// (see [`ResidualDetector::change_point`](crate::ResidualDetector::change_point)) of one
     /// *onset observer* per stuck mode: a [`Mode::StuckAugmented`] observer of the same input
     /// that runs from the first step and serves the detector only. The onset observers appear
-    /// in no score, probability or decision of the diagnosis.
+    /// in no score, probability or decision of the diagnosis. Every stuck observer holds from
+    /// the change point of the onset observer with the largest evidence.
     LikelihoodChangePoint,
+    /// As [`LikelihoodChangePoint`](Self::LikelihoodChangePoint), but each stuck observer holds
+    /// from the change point of *its own* motor's onset observer: the onset is estimated under
+    /// each hypothesis before the hypotheses are compared (a generalized likelihood ratio), so
+    /// a wrong motor's strong evidence cannot misdate the right motor's observer. The reported
+    /// onset is that of the best-scoring stuck observer.
+    PerObserverChangePoint,
+}
+
+impl OnsetSource {
+    /// Whether the onset comes from hidden onset observers (a likelihood change point).
+    pub fn uses_onset_observers(self) -> bool {
+        matches!(
+            self,
+            OnsetSource::LikelihoodChangePoint | OnsetSource::PerObserverChangePoint
+        )
+    }
 }
 
 /// The statistic the observers are compared by.
@@ -353,18 +371,17 @@ impl BankConfig {
             .check()
             .map_err(|e| e.in_section("detection"))?;
         let plain_stuck = modes.iter().any(|m| matches!(m, Mode::Stuck { .. }));
-        if self.onset == OnsetSource::LikelihoodChangePoint && !plain_stuck {
+        if self.onset.uses_onset_observers() && !plain_stuck {
             return Err(FilterError::config(
                 "onset",
-                "\"likelihood_change_point\" dates the plain stuck observers, and there is no \
-                 stuck mode",
+                "a change point dates the plain stuck observers, and there is no stuck mode",
             ));
         }
         // Augmented observers (and onset observers) are the fault observers that run from the
         // first step.
         if self.detection.statistic == DetectionStatistic::LikelihoodRatio
             && !modes.iter().any(Mode::is_augmented)
-            && self.onset != OnsetSource::LikelihoodChangePoint
+            && !self.onset.uses_onset_observers()
         {
             return Err(FilterError::config(
                 "detection.statistic",
@@ -785,7 +802,7 @@ impl<M: DynamicsModel> Engine<M> {
         let raw = &cfg.raw;
         // The onset observers of a likelihood change point follow the reported ones.
         let mut all_modes = cfg.modes.clone();
-        if raw.onset == OnsetSource::LikelihoodChangePoint {
+        if raw.onset.uses_onset_observers() {
             all_modes.extend(
                 cfg.modes
                     .iter()
@@ -1106,11 +1123,11 @@ impl<M: DynamicsModel> Engine<M> {
         det.or(self.detector.push_likelihood_ratios(&self.ratios))
     }
 
-    /// Runs every plain stuck observer from step 0 through `upto` (inclusive) with its input held
-    /// from `onset` on.
+    /// Runs every plain stuck observer `i` from step 0 through `upto` (inclusive) with its input
+    /// held from `onset(i)` on.
     pub(crate) fn run_stuck<'a>(
         &mut self,
-        onset: usize,
+        onset: impl Fn(usize) -> usize,
         upto: usize,
         sample: impl Fn(usize) -> (&'a [f64], &'a [f64]),
     ) {
@@ -1120,6 +1137,7 @@ impl<M: DynamicsModel> Engine<M> {
             if !is_stuck(&self.obs[i].mode) {
                 continue;
             }
+            let onset = onset(i);
             self.obs[i].onset = onset;
             if self.obs[i].sq.is_empty() {
                 self.start_from_nominal(i, onset.min(upto + 1));
@@ -1229,10 +1247,26 @@ impl<M: DynamicsModel> Engine<M> {
                 let rmse = self.trajectory_rmse(self.cfg.nominal);
                 self.detector.onset(last, rmse).map_or(0, |(o, _)| o)
             }
-            OnsetSource::LikelihoodChangePoint => {
+            OnsetSource::LikelihoodChangePoint | OnsetSource::PerObserverChangePoint => {
                 self.detector.change_point().map_or(0, |(_, o, _)| o)
             }
         }
+    }
+
+    /// The onset of plain stuck observer `i` after the last step: its own onset observer's
+    /// change point for [`OnsetSource::PerObserverChangePoint`], else `common`.
+    fn observer_onset(&self, i: usize, common: usize, known: Option<usize>) -> usize {
+        let Mode::Stuck { input } = self.obs[i].mode else {
+            return common;
+        };
+        if known.is_some() || self.cfg.raw.onset != OnsetSource::PerObserverChangePoint {
+            return common;
+        }
+        self.from_start
+            .iter()
+            .position(|&j| self.obs[j].mode == Mode::StuckAugmented { input })
+            .and_then(|c| self.detector.change_point_of(c))
+            .map_or(common, |(o, _)| o)
     }
 
     fn trajectory_rmse(&self, i: usize) -> f64 {
@@ -1298,6 +1332,10 @@ impl<M: DynamicsModel> Engine<M> {
         let detected = detection.is_some();
         let onset_estimate = match (self.cfg.raw.onset, self.stuck_onset) {
             (OnsetSource::Detection, None) => detection.map(|d| d.onset_estimate),
+            (OnsetSource::PerObserverChangePoint, Some(common)) => {
+                // Each stuck observer has its own; the diagnosis is dated by the best one's.
+                Some(best_stuck.map_or(common, |i| visible[i].onset))
+            }
             (_, onset) => onset.or(detection.map(|d| d.onset_estimate)),
         };
         let (isolation_step, isolated_mode) = match (detected, self.tracker.result) {
@@ -1549,7 +1587,10 @@ impl<M: DynamicsModel> ObserverBank<M> {
         if known_onset.is_some() || e.cfg.raw.onset != OnsetSource::Detection {
             e.stuck_onset = Some(onset);
         }
-        e.run_stuck(onset, steps - 1, sample);
+        let onsets: Vec<usize> = (0..e.obs.len())
+            .map(|i| e.observer_onset(i, onset, known_onset))
+            .collect();
+        e.run_stuck(|i| onsets[i], steps - 1, sample);
         // The online isolation rule, replayed on the records.
         if let Some(d) = detection {
             let visible = &e.obs[..e.visible];

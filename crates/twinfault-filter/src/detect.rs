@@ -334,30 +334,48 @@ impl ResidualDetector {
 
     /// The maximum-likelihood change point of the clipped likelihood ratios over the steps
     /// pushed so far (see the module docs): `(observer, onset step, suffix sum)` with the largest
-    /// suffix sum (ties: the earlier onset, then the lower observer); `None` without ratios
-    /// after the warm-up.
+    /// suffix sum of `r − δ` (`δ` = `llr_drift`; ties: the earlier onset, then the lower
+    /// observer); `None` without ratios after the warm-up.
+    ///
+    /// With `δ = 0` a step counts as evidence for the fault as soon as the fault observer
+    /// explains it at all better, which a stuck observer does about half the time before a
+    /// motor sticks while it barely moves: the suffix sum then keeps growing into the
+    /// pre-fault steps and the estimate comes early. A drift `δ` between the ratios' level
+    /// before and after the change (Hinkley 1971: the change point of a mean shift with known
+    /// means takes the midpoint) makes those steps cost evidence instead.
     pub fn change_point(&self) -> Option<(usize, usize, f64)> {
+        let mut best: Option<(usize, usize, f64)> = None;
+        for j in 0..self.llr.len() {
+            let Some((onset, sum)) = self.change_point_of(j) else {
+                continue;
+            };
+            let better = match best {
+                None => true,
+                Some((_, bk, bs)) => sum > bs || (sum == bs && onset < bk),
+            };
+            if better {
+                best = Some((j, onset, sum));
+            }
+        }
+        best
+    }
+
+    /// The change point of fault observer `j` alone: `(onset step, suffix sum)` as in
+    /// [`change_point`](Self::change_point) (ties: the earlier onset); `None` without ratios
+    /// after the warm-up or for an unknown `j`.
+    pub fn change_point_of(&self, j: usize) -> Option<(usize, f64)> {
         let j_count = self.llr.len();
-        if j_count == 0 || self.clipped.is_empty() {
+        if j >= j_count || self.clipped.is_empty() {
             return None;
         }
         let rows = self.clipped.len() / j_count;
         let first = self.e.len() - rows;
-        let mut best: Option<(usize, usize, f64)> = None;
-        for j in 0..j_count {
-            let mut sum = 0.0;
-            for row in (0..rows).rev() {
-                sum += self.clipped[row * j_count + j];
-                let better = match best {
-                    None => true,
-                    Some((bj, bk, bs)) => {
-                        sum > bs
-                            || (sum == bs && (row + first < bk || (row + first == bk && j < bj)))
-                    }
-                };
-                if better {
-                    best = Some((j, row + first, sum));
-                }
+        let mut best: Option<(usize, f64)> = None;
+        let mut sum = 0.0;
+        for row in (0..rows).rev() {
+            sum += self.clipped[row * j_count + j] - self.cfg.llr_drift;
+            if best.is_none_or(|(_, bs)| sum >= bs) {
+                best = Some((row + first, sum));
             }
         }
         best
@@ -639,5 +657,31 @@ mod tests {
         // A declaration at the end carries the onset it is given.
         let d = det.declare_at_end(40, 2.0).unwrap();
         assert_eq!((d.step, d.onset_estimate, d.statistic), (49, 40, 2.0));
+    }
+
+    #[test]
+    fn a_drift_keeps_the_change_point_off_undecided_steps() {
+        // Before step 60 the fault observer explains two steps in three better (a motor that
+        // barely moves before it sticks); from step 60 on, every step.
+        let ratios = |k: usize| if k >= 60 || k % 3 != 2 { 0.1 } else { -0.1 };
+        let run = |drift: f64| {
+            let cfg = DetectionConfig {
+                llr_clip: 0.1,
+                llr_drift: drift,
+                ..DetectionConfig::default()
+            };
+            let mut det = ResidualDetector::new(&cfg).unwrap();
+            for k in 0..100usize {
+                det.push(1.0, 1.0);
+                det.push_likelihood_ratios(&[ratios(k)]);
+            }
+            det.change_point().unwrap()
+        };
+        // No drift: the suffix sum still grows before the change, the estimate is at the start.
+        assert_eq!(run(0.0).1, 0);
+        // The midpoint between the levels before (1/30) and after (0.1) dates it exactly.
+        let (_, onset, sum) = run(0.5 * (0.1 / 3.0 + 0.1));
+        assert_eq!(onset, 60);
+        assert!((sum - 40.0 * (0.1 - 0.2 / 3.0)).abs() < 1e-9, "{sum}");
     }
 }

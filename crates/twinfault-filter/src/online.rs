@@ -143,12 +143,16 @@ impl<M: DynamicsModel> OnlineBank<M> {
         let d = self.engine.dims();
         let (m, p) = (d.input, d.measurement);
         let (inputs, measurements) = (&self.inputs, &self.measurements);
-        self.engine.run_stuck(det.onset_estimate, upto, |k| {
-            (
-                &inputs[k * m..(k + 1) * m],
-                &measurements[k * p..(k + 1) * p],
-            )
-        });
+        self.engine.run_stuck(
+            |_| det.onset_estimate,
+            upto,
+            |k| {
+                (
+                    &inputs[k * m..(k + 1) * m],
+                    &measurements[k * p..(k + 1) * p],
+                )
+            },
+        );
         self.engine.tracker.init(
             &self.engine.obs[..self.engine.visible],
             det.onset_estimate,
@@ -180,12 +184,16 @@ impl<M: DynamicsModel> OnlineBank<M> {
             let d = self.engine.dims();
             let (m, p) = (d.input, d.measurement);
             let (inputs, measurements) = (&self.inputs, &self.measurements);
-            self.engine.run_stuck(0, steps - 1, |k| {
-                (
-                    &inputs[k * m..(k + 1) * m],
-                    &measurements[k * p..(k + 1) * p],
-                )
-            });
+            self.engine.run_stuck(
+                |_| 0,
+                steps - 1,
+                |k| {
+                    (
+                        &inputs[k * m..(k + 1) * m],
+                        &measurements[k * p..(k + 1) * p],
+                    )
+                },
+            );
         }
         let diagnosis = self.engine.assemble();
         if self.engine.tracker.result.is_none()

@@ -647,18 +647,17 @@ fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u32) -> Resu
             Ok(())
         })
     })?;
-    let onset_observers =
-        if bank.standard.onset == twinfault_filter::OnsetSource::LikelihoodChangePoint {
-            let stuck = bank
-                .standard
-                .modes
-                .iter()
-                .filter(|m| matches!(m, twinfault_filter::Mode::Stuck { .. }))
-                .count();
-            format!(" and {stuck} onset observers")
-        } else {
-            String::new()
-        };
+    let onset_observers = if bank.standard.onset.uses_onset_observers() {
+        let stuck = bank
+            .standard
+            .modes
+            .iter()
+            .filter(|m| matches!(m, twinfault_filter::Mode::Stuck { .. }))
+            .count();
+        format!(" and {stuck} onset observers")
+    } else {
+        String::new()
+    };
     println!(
         "surrogate bank ({} observers{onset_observers}): {:.2} ms per 1000-step trajectory on \
          one core ({of_rounds}, {:.2}-{:.2})",
