@@ -114,6 +114,14 @@ fn malformed_configs_are_refused_with_the_key_named() {
         ),
         (&with("[bank]\nllr_clip_grid = []"), &["bank.llr_clip_grid"]),
         (
+            &with("[bank]\nmargin_clip_grid = [1.0, 0.0]"),
+            &["bank.margin_clip_grid", "positive"],
+        ),
+        (
+            &with("[bank]\nchange_point_drift_grid = [0.5, 1.0]"),
+            &["bank.change_point_drift_grid", "[0, 1)"],
+        ),
+        (
             &with("[bank]\nselection_folds = 1"),
             &["bank.selection_folds", "at least 2"],
         ),

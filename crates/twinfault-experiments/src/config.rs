@@ -203,6 +203,18 @@ pub struct BankSection {
     /// Folds of the cross-validation over the twin calibration runs that scores every candidate
     /// of the selection (by run, stratified by label), ≥ 2 (default: `5`).
     pub selection_folds: usize,
+    /// Candidate clips `c` of the selection criterion's log margins, > 0; the selection keeps
+    /// the one whose pick is right most often on held-out calibration runs (nested
+    /// cross-validation, see `crate::selection`) (default: `[1.0]`).
+    pub margin_clip_grid: Vec<f64>,
+    /// Candidate drifts of the paper's bank's onset change point, as fractions of the
+    /// likelihood-ratio clip in `[0, 1)` (see `twinfault_filter::ResidualDetector::change_point`)
+    /// (default: `[0.0]`).
+    pub change_point_drift_grid: Vec<f64>,
+    /// Candidate onsets of the paper's bank: `"likelihood_change_point"` (one onset, from the
+    /// onset observer with the largest evidence) and/or `"per_observer_change_point"` (each
+    /// stuck observer from its own motor's) (default: `["likelihood_change_point"]`).
+    pub change_point_onset_grid: Vec<twinfault_filter::OnsetSource>,
     /// The onset the known-onset variant of the paper's bank holds healthy runs from, which have
     /// no fault onset (faulty runs use their own); the research group's protocol freezes the
     /// stuck motor at 0.50 s (default: `0.5`).
@@ -230,6 +242,9 @@ impl Default for BankSection {
             q_xyz_scale_grid: vec![0.01, 0.1, 1.0],
             trim_grid: vec![0.0],
             selection_folds: 5,
+            margin_clip_grid: vec![crate::selection::MARGIN_CLIP],
+            change_point_drift_grid: vec![0.0],
+            change_point_onset_grid: vec![twinfault_filter::OnsetSource::LikelihoodChangePoint],
             known_onset_s: 0.5,
             physics_jacobian: twinfault_filter::JacobianConfig {
                 relative_step: Some(1e-3),
@@ -554,37 +569,57 @@ impl ExperimentConfig {
                 format!("{onset}: expected a time ≥ 0 s"),
             ));
         }
-        if self.bank.llr_clip_grid.is_empty()
-            || self
-                .bank
-                .llr_clip_grid
-                .iter()
-                .any(|v| !(v.is_finite() && *v > 0.0))
-        {
-            return Err(bad(
-                "bank.llr_clip_grid",
-                format!(
-                    "{:?}: expected positive, finite clips",
-                    self.bank.llr_clip_grid
-                ),
-            ));
+        // A declared grid: not empty, every value as expected.
+        fn grid<T: std::fmt::Debug>(
+            (path, key): (&Path, &str),
+            values: &[T],
+            ok: impl Fn(&T) -> bool,
+            expected: &str,
+        ) -> Result<(), ExperimentError> {
+            if values.is_empty() || !values.iter().all(ok) {
+                let problem = format!("{values:?}: expected {expected}");
+                return Err(ExperimentError::invalid(path, key, problem));
+            }
+            Ok(())
         }
-        if self.bank.trim_grid.is_empty()
-            || self.bank.trim_grid.iter().any(|v| !(0.0..=0.9).contains(v))
-        {
-            return Err(bad(
-                "bank.trim_grid",
-                format!("{:?}: expected fractions in [0, 0.9]", self.bank.trim_grid),
-            ));
-        }
-        for (key, grid) in [
-            ("bank.q_scale_grid", &self.bank.q_scale_grid),
-            ("bank.q_xyz_scale_grid", &self.bank.q_xyz_scale_grid),
+        let positive = |v: &f64| v.is_finite() && *v > 0.0;
+        let b = &self.bank;
+        grid(
+            (path, "bank.llr_clip_grid"),
+            &b.llr_clip_grid,
+            positive,
+            "positive, finite clips",
+        )?;
+        grid(
+            (path, "bank.change_point_drift_grid"),
+            &b.change_point_drift_grid,
+            |v| (0.0..1.0).contains(v),
+            "fractions of the clip in [0, 1)",
+        )?;
+        grid(
+            (path, "bank.change_point_onset_grid"),
+            &b.change_point_onset_grid,
+            |o| o.uses_onset_observers(),
+            "\"likelihood_change_point\" and/or \"per_observer_change_point\"",
+        )?;
+        grid(
+            (path, "bank.trim_grid"),
+            &b.trim_grid,
+            |v| (0.0..=0.9).contains(v),
+            "fractions in [0, 0.9]",
+        )?;
+        grid(
+            (path, "bank.margin_clip_grid"),
+            &b.margin_clip_grid,
+            positive,
+            "positive clips",
+        )?;
+        for (key, values) in [
+            ("bank.q_scale_grid", &b.q_scale_grid),
+            ("bank.q_xyz_scale_grid", &b.q_xyz_scale_grid),
             ("physics_bank.q_scale_grid", &self.physics_bank.q_scale_grid),
         ] {
-            if grid.is_empty() || grid.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(bad(key, format!("{grid:?}: expected positive factors")));
-            }
+            grid((path, key), values, positive, "positive factors")?;
         }
         if self.physics_bank.enabled && self.physics_bank.max_calibration == 0 {
             return Err(bad(

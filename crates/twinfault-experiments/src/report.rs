@@ -231,13 +231,17 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
     };
     let _ = writeln!(
         s,
-        "## Selection on the twin calibration split (k-fold, criterion: mean clipped log margin)\n"
+        "## Selection on the twin calibration split (k-fold, criterion: mean clipped log margin; its clip by nested k-fold)\n"
     );
     let _ = writeln!(
         s,
-        "| bank | candidates | within 1 SE of the best | best criterion | kept: joint factor | end-effector factor | trim | protocol | criterion ± SE | correct (out of fold) | healthy alarms |"
+        "| bank | candidates | clip (nested CV: right on held folds) | within 1 SE of the best | best criterion | kept: joint factor | end-effector factor | trim | change-point drift | protocol | criterion ± SE | correct (out of fold) | healthy alarms |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let clips = metrics
+        .calibration
+        .get("margin_clip_selection_on_twin_calibration_split")
+        .and_then(|v| v.as_array());
     let mut banks: Vec<&str> = rows
         .iter()
         .filter_map(|r| r.get("bank")?.as_str())
@@ -265,9 +269,28 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
         else {
             continue;
         };
+        let clip = clips
+            .into_iter()
+            .flatten()
+            .find(|r| {
+                r.get("bank").and_then(|v| v.as_str()) == Some(bank)
+                    && r.get("chosen").and_then(|v| v.as_bool()) == Some(true)
+            })
+            .map_or("–".to_string(), |r| {
+                format!(
+                    "{} ({}/{})",
+                    f(r, "margin_clip"),
+                    u(r, "nested_correct"),
+                    u(r, "n")
+                )
+            });
+        let drift = kept
+            .get("change_point_drift")
+            .and_then(|v| v.as_f64())
+            .map_or("–".to_string(), |d| d.to_string());
         let _ = writeln!(
             s,
-            "| {bank} | {} | {within} | {best:.3} | {} | {} | {} | {} | {:.3} ± {:.3} | {}/{} | {}/{} |",
+            "| {bank} | {} | {clip} | {within} | {best:.3} | {} | {} | {} | {drift} | {} | {:.3} ± {:.3} | {}/{} | {}/{} |",
             of.len(),
             f(kept, "q_scale"),
             f(kept, "q_xyz_scale"),

@@ -31,7 +31,7 @@ use crate::results::{
     FreeRunTrace, Metrics, Prediction, TestSetMetrics, Timing, Traces, files, method,
     predictions_csv, timing_csv, write_json,
 };
-use crate::selection::{SelectionContext, SelectionRow, select_bank};
+use crate::selection::{ClipRow, GridPoint, SelectionContext, SelectionRow, select_bank};
 
 /// The stages, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -132,6 +132,9 @@ pub struct BankModels {
     /// The augmented bank's likelihood-ratio clips tried on the twin calibration split.
     #[serde(default)]
     pub detector_selection: Vec<DetectorRow>,
+    /// The selection criterion's clips tried per bank (nested cross-validation).
+    #[serde(default)]
+    pub margin_clips: Vec<ClipRow>,
 }
 
 /// File name of [`BankModels`] in a models directory.
@@ -168,6 +171,31 @@ impl Progress {
         }
     }
 
+    /// A bar over steps whose number is known later: on a terminal each step moves the bar and
+    /// shows its message; elsewhere (a batch log) each step is a line.
+    fn steps(&self, what: &str) -> Steps<'_> {
+        let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+        let bar = if terminal {
+            self.bar(0, what)
+        } else {
+            ProgressBar::hidden()
+        };
+        if terminal {
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{prefix:>12} [{bar:30}] {pos}/{len} {elapsed_precise} ETA {eta} {wide_msg}",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
+        }
+        Steps {
+            progress: self,
+            bar,
+            terminal,
+        }
+    }
+
     /// One line per finished stage: whether it was computed or came from the cache.
     fn stage(&self, name: &str, seconds: f64, outcome: &StageOutcome) {
         if self.quiet {
@@ -186,6 +214,30 @@ impl Progress {
                 ("seconds", seconds.into()),
             ],
         );
+    }
+}
+
+/// See [`Progress::steps`].
+struct Steps<'a> {
+    progress: &'a Progress,
+    bar: ProgressBar,
+    terminal: bool,
+}
+
+impl Steps<'_> {
+    /// Adds `n` steps to the total.
+    fn expect(&self, n: usize) {
+        self.bar.inc_length(n as u64);
+    }
+
+    /// One step done: `msg` says which.
+    fn step(&self, msg: &str) {
+        if self.terminal && !self.progress.quiet {
+            self.bar.set_message(msg.to_string());
+            self.bar.inc(1);
+        } else {
+            self.progress.say(msg);
+        }
     }
 }
 
@@ -490,7 +542,9 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
                 .iter()
                 .map(|&i| &twin.trajectories[i])
                 .collect();
-            let models = calibrate_all(exp, &surrogate, &calibration_set, &all, &|msg| p.say(msg))?;
+            let steps = p.steps("calibrate");
+            let models = calibrate_all(exp, &surrogate, &calibration_set, &all, &steps)?;
+            steps.bar.finish_and_clear();
             write_json(&dir.join(BANK_FILE), &models)
         },
     )?;
@@ -560,6 +614,7 @@ fn select_detector<M, I>(
     healthy: &[&Trajectory],
     all: &[&Trajectory],
     table: &mut Vec<DetectorRow>,
+    say: &(dyn Fn(&str) + Sync),
 ) -> Result<(BankConfig, Calibration), ExperimentError>
 where
     M: twinfault_filter::DynamicsModel + Clone + Send + Sync,
@@ -576,7 +631,13 @@ where
     };
     let healthy_name = name(Condition::Healthy.id(m));
     let mut best: Option<(Score, usize, BankConfig, Calibration)> = None;
-    for &clip in clips {
+    for (i, &clip) in clips.iter().enumerate() {
+        say(&format!(
+            "{}: likelihood-ratio clip {}/{} ({clip})",
+            method::MEKF_SURROGATE_AUGMENTED,
+            i + 1,
+            clips.len()
+        ));
         let mut c = cfg.clone();
         c.detection.llr_clip = clip;
         let cal = calibrate_bank(model, input, &c, calibration, m, healthy)?;
@@ -624,7 +685,7 @@ fn calibrate_all(
     surrogate: &Surrogate,
     healthy: &[&Trajectory],
     all: &[&Trajectory],
-    say: &(dyn Fn(&str) + Sync),
+    steps: &Steps<'_>,
 ) -> Result<BankModels, ExperimentError> {
     let c = &exp.config;
     let m = exp.diagnosed();
@@ -662,14 +723,25 @@ fn calibrate_all(
     } else {
         vec![base.score.trim_fraction]
     };
-    let grid: Vec<(f64, f64)> = if section.select_on_twin {
+    let point = |q_scale, q_xyz_scale| GridPoint {
+        q_scale,
+        q_xyz_scale,
+        change_point_drift: None,
+        onset: None,
+    };
+    let grid: Vec<GridPoint> = if section.select_on_twin {
         section
             .q_scale_grid
             .iter()
-            .flat_map(|&j| section.q_xyz_scale_grid.iter().map(move |&x| (j, x)))
+            .flat_map(|&j| section.q_xyz_scale_grid.iter().map(move |&x| point(j, x)))
             .collect()
     } else {
-        vec![(1.0, 1.0)]
+        vec![point(1.0, 1.0)]
+    };
+    let margin_clips = if section.select_on_twin {
+        section.margin_clip_grid.clone()
+    } else {
+        vec![crate::selection::MARGIN_CLIP]
     };
     let ctx = SelectionContext {
         model: &model,
@@ -679,9 +751,66 @@ fn calibrate_all(
         runs: all,
         trims: &trims,
         folds: section.selection_folds,
+        margin_clips: &margin_clips,
     };
+    // The paper's bank's change-point drift and onset are further axes of its grid.
+    let (drifts, onsets) = if section.select_on_twin {
+        (
+            section.change_point_drift_grid.clone(),
+            section.change_point_onset_grid.clone(),
+        )
+    } else {
+        (
+            vec![0.0],
+            vec![twinfault_filter::OnsetSource::LikelihoodChangePoint],
+        )
+    };
+    let mut paper_grid = Vec::with_capacity(grid.len() * drifts.len() * onsets.len());
+    for p in &grid {
+        for &d in &drifts {
+            for &o in &onsets {
+                paper_grid.push(GridPoint {
+                    change_point_drift: Some(d),
+                    onset: Some(o),
+                    ..*p
+                });
+            }
+        }
+    }
+    let physics_grid: Vec<GridPoint> = if section.select_on_twin {
+        c.physics_bank
+            .q_scale_grid
+            .iter()
+            .map(|&f| point(f, 1.0))
+            .collect()
+    } else {
+        vec![point(1.0, 1.0)]
+    };
+    let select_clip = section.select_on_twin
+        && section.augmented_detection == twinfault_filter::DetectionStatistic::LikelihoodRatio;
+    // The bar's steps: one bank run over the calibration split each.
+    steps.expect(
+        paper_grid.len()
+            + if section.augmented {
+                grid.len()
+                    + if select_clip {
+                        section.llr_clip_grid.len()
+                    } else {
+                        0
+                    }
+            } else {
+                0
+            }
+            + if c.physics_bank.enabled {
+                physics_grid.len()
+            } else {
+                0
+            },
+    );
+    let say = &|msg: &str| steps.step(msg);
     let mut selection = Vec::new();
     let mut detector_selection = Vec::new();
+    let mut clips = Vec::new();
 
     let (augmented, augmented_calibration) = if section.augmented {
         let mut aug = base.clone();
@@ -696,11 +825,10 @@ fn calibrate_all(
             &grid,
             section.augmented_detection,
             &mut selection,
+            &mut clips,
             say,
         )?;
-        let likelihood_ratio =
-            cfg.detection.statistic == twinfault_filter::DetectionStatistic::LikelihoodRatio;
-        let (cfg, cal) = if section.select_on_twin && likelihood_ratio {
+        let (cfg, cal) = if select_clip {
             let labels: Vec<u8> = exp.conditions.iter().map(|c| c.id(m)).collect();
             select_detector(
                 &model,
@@ -714,6 +842,7 @@ fn calibrate_all(
                 healthy,
                 all,
                 &mut detector_selection,
+                say,
             )?
         } else {
             (cfg, cal)
@@ -742,9 +871,10 @@ fn calibrate_all(
         &paper,
         &q,
         3,
-        &grid,
+        &paper_grid,
         twinfault_filter::DetectionStatistic::TrajectoryRmse,
         &mut selection,
+        &mut clips,
         say,
     )?;
 
@@ -783,15 +913,6 @@ fn calibrate_all(
         }
         let q: Vec<f64> = q.iter().map(|v| v * section.q_scale).collect();
         // No end-effector states: the grid's second factor is unused.
-        let physics_grid: Vec<(f64, f64)> = if section.select_on_twin {
-            c.physics_bank
-                .q_scale_grid
-                .iter()
-                .map(|&f| (f, 1.0))
-                .collect()
-        } else {
-            vec![(1.0, 1.0)]
-        };
         // The paper's protocol with the physics twin as the model; its onset is the CUSUM of
         // the nominal residuals at the end of the run (no onset observers: the timing baseline
         // keeps its five observers).
@@ -804,6 +925,7 @@ fn calibrate_all(
             runs: &runs,
             trims: &trims,
             folds: section.selection_folds,
+            margin_clips: &margin_clips,
         };
         let (cfg, cal) = select_bank(
             &pctx,
@@ -814,6 +936,7 @@ fn calibrate_all(
             &physics_grid,
             twinfault_filter::DetectionStatistic::TrajectoryRmse,
             &mut selection,
+            &mut clips,
             say,
         )?;
         (Some(cfg), Some(cal))
@@ -833,6 +956,7 @@ fn calibrate_all(
         surrogate_q,
         selection,
         detector_selection,
+        margin_clips: clips,
     })
 }
 
@@ -1335,6 +1459,7 @@ pub(crate) fn evaluate_all(
         "surrogate_process_noise_variance": prepared.bank.surrogate_q,
         "selection_on_twin_calibration_split": prepared.bank.selection,
         "detector_selection_on_twin_calibration_split": prepared.bank.detector_selection,
+        "margin_clip_selection_on_twin_calibration_split": prepared.bank.margin_clips,
         "decision_rules": {
             "mekf_surrogate": prepared.bank.standard.decision,
             "mekf_surrogate_augmented": prepared.bank.augmented.as_ref().map(|b| b.decision),

@@ -1,13 +1,15 @@
 //! Choosing a bank's process noise, residual trim and decision protocol on the twin calibration
 //! split, so that the choice does not overfit a flat criterion.
 //!
-//! For every point of the declared grid (joint-state factor × end-effector-state factor) the bank
-//! runs once over the calibration runs; the trim and the decision protocol only change how the
-//! recorded innovations and detector statistics are read, so they cost no further run. Every
-//! candidate is scored by **k-fold cross-validation over the calibration runs** (folds by run,
-//! stratified by label): the detector's level is calibrated at the configured false-alarm rate on
-//! the healthy runs of the other folds and applied to the held fold. Its criterion is smooth: the
-//! mean over runs of the decision's **log margin**, clipped to `±MARGIN_CLIP`:
+//! For every point of the declared grid (joint-state factor × end-effector-state factor, and for
+//! a bank dated by a likelihood change point, its drift and whether each stuck observer is dated
+//! on its own) the bank runs once over the calibration
+//! runs; the trim and the decision protocol only change how the recorded innovations and
+//! detector statistics are read, so they cost no further run. Every candidate is scored by
+//! **k-fold cross-validation over the calibration runs** (folds by run, stratified by label): the
+//! detector's level is calibrated at the configured false-alarm rate on the healthy runs of the
+//! other folds and applied to the held fold. Its criterion is smooth: the mean over runs of the
+//! decision's **log margin**, clipped to `±c`:
 //!
 //! - *detect-then-isolate* (healthy unless the calibrated detector fires, then the best fault
 //!   observer): a healthy run scores `ln(level / statistic)`; a faulty run the smaller of
@@ -16,25 +18,51 @@
 //! - *lowest score over all observers*: `ln(best wrong score / true score)`.
 //!
 //! Positive margins are right decisions; the clip keeps a few runs that are decided by a wide
-//! margin from outweighing many narrow ones, and a factor of `e` counts as certain. Kept is the
-//! **simplest candidate within one standard error** of the best criterion: the detect-then-isolate
-//! protocol first (its healthy false-alarm rate is fixed by the calibration; an argmin over
-//! nested models turns every unmodelled difference into a fault), then the smallest joint-state
-//! factor, the smallest end-effector factor, the smallest trim. The whole table is kept in the
-//! results.
+//! margin from outweighing many narrow ones. Kept is the **simplest candidate within one
+//! standard error** of the best criterion: the detect-then-isolate protocol first (its healthy
+//! false-alarm rate is fixed by the calibration; an argmin over nested models turns every
+//! unmodelled difference into a fault), then the smallest joint-state factor, the smallest
+//! end-effector factor, the smallest trim, the smallest drift, one onset for all stuck
+//! observers before one each.
+//!
+//! **The clip `c`** decides how much a confident decision counts against a narrow one: a wide
+//! clip rewards margins beyond what a right decision needs and can prefer confident mistakes to
+//! narrow right answers; a tiny one is the raw count of right decisions. It is itself chosen on
+//! the calibration runs, by **nested cross-validation**: for each declared clip and each fold,
+//! the whole rule above (criterion, one SE, simplest) keeps a candidate on the other folds' runs,
+//! and that candidate's decisions on the held fold are counted. Kept is the clip with the most
+//! right held-out decisions (ties: the first declared). The inner criterion reuses the
+//! out-of-fold margins of the outer pass, whose detector levels came from the healthy runs of
+//! every other fold, the held one included: a small leak into the inner choice only, none into
+//! the held-out count. The whole table (candidates and clips) is kept in the results.
 
 use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, DecisionRule, DetectionStatistic, Diagnosis,
-    DynamicsModel, NominalStatistics, ScoreConfig, calibrate, threshold_for_false_alarm_rate,
+    DynamicsModel, NominalStatistics, OnsetSource, ScoreConfig, calibrate,
+    threshold_for_false_alarm_rate,
 };
 
 use crate::error::ExperimentError;
 use crate::evaluate::{BankInput, diagonal, mode_label, run_bank};
 
-/// Log margins are clipped to `±MARGIN_CLIP` (a factor of `e`).
+/// The default clip of the log margins (a factor of `e` counts as certain).
 pub const MARGIN_CLIP: f64 = 1.0;
+
+/// One point of a selection grid: the process-noise factors and, for a bank dated by a
+/// likelihood change point, its drift as a fraction of the likelihood-ratio clip.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridPoint {
+    /// Factor on the estimated process noise of the joint states.
+    pub q_scale: f64,
+    /// Factor on the estimated process noise of the end-effector states.
+    pub q_xyz_scale: f64,
+    /// Drift of the change point as a fraction of `llr_clip` (`None`: the bank's own).
+    pub change_point_drift: Option<f64>,
+    /// Where the stuck observers' onset comes from (`None`: the bank's own).
+    pub onset: Option<OnsetSource>,
+}
 
 /// How a bank turns its records into a decision, as selected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -67,11 +95,18 @@ pub struct SelectionRow {
     pub q_xyz_scale: f64,
     /// Trim fraction of the observers' score.
     pub trim_fraction: f64,
+    /// Drift of the onset's change point, as a fraction of the likelihood-ratio clip (banks
+    /// dated by a change point only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub change_point_drift: Option<f64>,
+    /// Where the stuck observers' onset came from (banks dated by a change point only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub onset: Option<OnsetSource>,
     /// Decision protocol.
     pub protocol: Protocol,
     /// The detector's statistic (detect-then-isolate only).
     pub statistic: Option<DetectionStatistic>,
-    /// Mean clipped log margin of the out-of-fold decisions (the criterion).
+    /// Mean clipped log margin of the out-of-fold decisions (the criterion), at the kept clip.
     pub criterion: f64,
     /// Its standard error (sample standard deviation of the margins / √n).
     pub criterion_se: f64,
@@ -105,6 +140,23 @@ pub struct SelectionContext<'a, M, I> {
     pub trims: &'a [f64],
     /// Number of folds, ≥ 2.
     pub folds: usize,
+    /// Candidate clips of the log margins, > 0 (chosen by nested cross-validation).
+    pub margin_clips: &'a [f64],
+}
+
+/// One candidate clip of a bank's selection criterion, judged by nested cross-validation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClipRow {
+    /// Which bank.
+    pub bank: String,
+    /// The clip `c` of the log margins.
+    pub margin_clip: f64,
+    /// Right decisions on the held folds of the candidates the rule kept on the other folds.
+    pub nested_correct: usize,
+    /// Calibration runs scored.
+    pub n: usize,
+    /// Whether this clip was kept.
+    pub chosen: bool,
 }
 
 /// The fold of each run: by label, in the order of the runs, round robin.
@@ -155,7 +207,24 @@ fn log_margin(score: &[f64], own: usize, others: impl Fn(usize) -> bool) -> f64 
     }
 }
 
-/// One run's out-of-fold decision under a protocol: (clipped margin, correct, alarmed).
+/// The TOML name of an onset source.
+fn onset_name(o: OnsetSource) -> String {
+    serde_json::to_value(o)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
+/// A log margin clipped to `±clip` (NaN: a failed decision, `-clip`).
+fn clipped(v: f64, clip: f64) -> f64 {
+    if v.is_nan() {
+        -clip
+    } else {
+        v.clamp(-clip, clip)
+    }
+}
+
+/// One run's out-of-fold decision under a protocol: (log margin, correct, alarmed).
 #[allow(clippy::too_many_arguments)]
 fn judge(
     d: &Diagnosis,
@@ -168,19 +237,12 @@ fn judge(
     level: f64,
 ) -> (f64, bool, bool) {
     let truth = observer_of(d, label, m);
-    let clip = |v: f64| {
-        if v.is_nan() {
-            -MARGIN_CLIP
-        } else {
-            v.clamp(-MARGIN_CLIP, MARGIN_CLIP)
-        }
-    };
     match protocol {
         Protocol::ArgminAll => {
             let margin = truth.map_or(f64::NEG_INFINITY, |t| log_margin(score, t, |_| true));
             let chosen = d.decide_scored(score, DecisionRule::ArgminAll);
             let correct = mode_label(d.modes[chosen], m) == label;
-            (clip(margin), correct, false)
+            (margin, correct, false)
         }
         Protocol::DetectThenIsolate => {
             // A statistic the bank could not compute (NaN, a diverged observer) raises the alarm.
@@ -208,16 +270,17 @@ fn judge(
                 let isolation = truth.map_or(f64::NEG_INFINITY, |t| log_margin(score, t, fault));
                 detection.min(isolation)
             };
-            (clip(margin), correct, alarmed)
+            (margin, correct, alarmed)
         }
     }
 }
 
 /// Runs `base` at every grid point over the calibration runs, scores every (point, trim,
-/// protocol) by k-fold cross-validation and keeps the simplest within one standard error of
-/// the best (see the module docs). `statistic` is the bank's detector for detect-then-isolate;
-/// `xyz_states` leading states take the second factor. Returns the kept bank (level calibrated
-/// on every healthy calibration run) and its calibration; appends every candidate to `table`.
+/// protocol) by k-fold cross-validation, chooses the margin clip by nested cross-validation and
+/// keeps the simplest candidate within one standard error of the best (see the module docs).
+/// `statistic` is the bank's detector for detect-then-isolate; `xyz_states` leading states take
+/// the second factor. Returns the kept bank (level calibrated on every healthy calibration run)
+/// and its calibration; appends every candidate to `table` and every clip to `clips`.
 #[allow(clippy::too_many_arguments)]
 pub fn select_bank<M, I>(
     ctx: &SelectionContext<'_, M, I>,
@@ -225,9 +288,10 @@ pub fn select_bank<M, I>(
     base: &BankConfig,
     q: &[f64],
     xyz_states: usize,
-    grid: &[(f64, f64)],
+    grid: &[GridPoint],
     statistic: DetectionStatistic,
     table: &mut Vec<SelectionRow>,
+    clips: &mut Vec<ClipRow>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<(BankConfig, Calibration), ExperimentError>
 where
@@ -241,22 +305,61 @@ where
         .filter(|&i| ctx.runs[i].label == healthy_label)
         .collect();
     let alpha = ctx.calibration.false_alarm_rate;
+    let invalid = |key: &str, problem: String| ExperimentError::Invalid {
+        path: std::path::PathBuf::new(),
+        key: key.into(),
+        problem: format!("{name}: {problem}"),
+    };
+    if grid.is_empty() {
+        return Err(invalid(
+            "bank.q_scale_grid",
+            "the selection grid is empty".into(),
+        ));
+    }
+    if ctx.margin_clips.is_empty() || ctx.margin_clips.iter().any(|c| c.is_nan() || *c <= 0.0) {
+        return Err(invalid(
+            "bank.margin_clip_grid",
+            format!("expected positive clips, got {:?}", ctx.margin_clips),
+        ));
+    }
     let first = table.len();
+    // Per candidate: its out-of-fold log margins and right decisions, run by run.
+    let mut records: Vec<(Vec<f64>, Vec<bool>)> = Vec::new();
     // Per grid point: the bank run once, its diagnoses kept for the final calibration.
     let mut runs: Vec<(BankConfig, Vec<Diagnosis>)> = Vec::with_capacity(grid.len());
-    for (g, &(scale, xyz_scale)) in grid.iter().enumerate() {
+    for (g, point) in grid.iter().enumerate() {
+        let drift = point
+            .change_point_drift
+            .map_or(String::new(), |d| format!(", change-point drift {d}"));
+        let onset = point
+            .onset
+            .map_or(String::new(), |o| format!(", onset {}", onset_name(o)));
         progress(&format!(
-            "{name}: grid point {}/{} (joint factor {scale}, end-effector factor {xyz_scale})",
+            "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset})",
             g + 1,
-            grid.len()
+            grid.len(),
+            point.q_scale,
+            point.q_xyz_scale,
         ));
         let mut cfg = base.clone();
         let scaled: Vec<f64> = q
             .iter()
             .enumerate()
-            .map(|(i, v)| v * if i < xyz_states { xyz_scale } else { scale })
+            .map(|(i, v)| {
+                v * if i < xyz_states {
+                    point.q_xyz_scale
+                } else {
+                    point.q_scale
+                }
+            })
             .collect();
         cfg.ekf.process_noise = diagonal(&scaled, 1e-14);
+        if let Some(d) = point.change_point_drift {
+            cfg.detection.llr_drift = d * cfg.detection.llr_clip;
+        }
+        if let Some(o) = point.onset {
+            cfg.onset = o;
+        }
         // The records serve every level: run without a detection level.
         cfg.detection.threshold = None;
         cfg.detection.trajectory_threshold = None;
@@ -292,7 +395,8 @@ where
                 .collect::<Result<Vec<_>, _>>()?;
             for protocol in [Protocol::DetectThenIsolate, Protocol::ArgminAll] {
                 let mut margins = Vec::with_capacity(diagnoses.len());
-                let (mut correct, mut alarms) = (0, 0);
+                let mut right = Vec::with_capacity(diagnoses.len());
+                let mut alarms = 0;
                 for (i, d) in diagnoses.iter().enumerate() {
                     let tr = ctx.runs[i];
                     let (margin, ok, alarmed) = judge(
@@ -306,20 +410,21 @@ where
                         levels[folds[i]],
                     );
                     margins.push(margin);
-                    correct += usize::from(ok);
+                    right.push(ok);
                     alarms += usize::from(alarmed && tr.label == healthy_label);
                 }
-                let (criterion, criterion_se) = crate::stats::mean_and_se(&margins);
                 table.push(SelectionRow {
                     bank: name.to_string(),
-                    q_scale: scale,
-                    q_xyz_scale: xyz_scale,
+                    q_scale: point.q_scale,
+                    q_xyz_scale: point.q_xyz_scale,
                     trim_fraction: trim,
+                    change_point_drift: point.change_point_drift,
+                    onset: point.onset,
                     protocol,
                     statistic: (protocol == Protocol::DetectThenIsolate).then_some(statistic),
-                    criterion,
-                    criterion_se,
-                    correct,
+                    criterion: f64::NAN,
+                    criterion_se: f64::NAN,
+                    correct: right.iter().filter(|&&ok| ok).count(),
                     n: diagnoses.len(),
                     healthy_alarms: if protocol == Protocol::DetectThenIsolate {
                         alarms
@@ -330,49 +435,64 @@ where
                     within_one_se: false,
                     chosen: false,
                 });
+                records.push((margins, right));
             }
         }
         runs.push((cfg, diagnoses));
     }
     let rows = &mut table[first..];
-    let best = rows
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.criterion.total_cmp(&b.1.criterion).then(b.0.cmp(&a.0)))
-        .map(|(i, _)| i)
-        .ok_or_else(|| ExperimentError::Invalid {
-            path: std::path::PathBuf::new(),
-            key: "bank.q_scale_grid".into(),
-            problem: format!("{name}: the selection grid is empty"),
-        })?;
-    let bar = rows[best].criterion - rows[best].criterion_se;
-    for r in rows.iter_mut() {
-        r.within_one_se = r.criterion >= bar;
+
+    // The clip, by nested cross-validation: the rule's pick on the other folds, counted on each.
+    let first_clip = clips.len();
+    for &clip in ctx.margin_clips {
+        let mut nested_correct = 0;
+        for f in 0..ctx.folds {
+            let inner = |i: &usize| folds[*i] != f;
+            let criteria = criteria(&records, clip, inner);
+            let kept = keep(rows, &criteria);
+            nested_correct += (0..ctx.runs.len())
+                .filter(|&i| folds[i] == f && records[kept].1[i])
+                .count();
+        }
+        clips.push(ClipRow {
+            bank: name.to_string(),
+            margin_clip: clip,
+            nested_correct,
+            n: ctx.runs.len(),
+            chosen: false,
+        });
     }
-    let simplest = |r: &SelectionRow| {
-        (
-            r.protocol != Protocol::DetectThenIsolate,
-            r.q_scale,
-            r.q_xyz_scale,
-            r.trim_fraction,
-        )
-    };
-    let kept = (0..rows.len())
-        .filter(|&i| rows[i].within_one_se)
-        .min_by(|&a, &b| {
-            let (ka, kb) = (simplest(&rows[a]), simplest(&rows[b]));
-            ka.0.cmp(&kb.0)
-                .then(ka.1.total_cmp(&kb.1))
-                .then(ka.2.total_cmp(&kb.2))
-                .then(ka.3.total_cmp(&kb.3))
-                .then(a.cmp(&b))
+    let clip_rows = &mut clips[first_clip..];
+    let best_clip = (0..clip_rows.len())
+        .max_by(|&a, &b| {
+            clip_rows[a]
+                .nested_correct
+                .cmp(&clip_rows[b].nested_correct)
+                .then(b.cmp(&a))
         })
-        .unwrap_or(best);
+        .unwrap_or(0);
+    clip_rows[best_clip].chosen = true;
+    let clip = clip_rows[best_clip].margin_clip;
+
+    // The candidate, with that clip on every run.
+    let criteria = criteria(&records, clip, |_| true);
+    let kept = keep(rows, &criteria);
+    let best = best_of(&criteria);
+    let bar = criteria[best].0 - criteria[best].1;
+    for (r, &(c, se)) in rows.iter_mut().zip(&criteria) {
+        (r.criterion, r.criterion_se) = (c, se);
+        r.within_one_se = c >= bar;
+    }
     rows[kept].chosen = true;
     let row = rows[kept].clone();
     let point = grid
         .iter()
-        .position(|&(s, x)| s == row.q_scale && x == row.q_xyz_scale)
+        .position(|p| {
+            p.q_scale == row.q_scale
+                && p.q_xyz_scale == row.q_xyz_scale
+                && p.change_point_drift == row.change_point_drift
+                && p.onset == row.onset
+        })
         .unwrap_or(0);
     let (cfg, diagnoses) = runs.swap_remove(point);
     let healthy_stats: Vec<NominalStatistics> =
@@ -384,6 +504,68 @@ where
     cfg.detection.statistic = statistic;
     cal.apply(&mut cfg.detection)?;
     Ok((cfg, cal))
+}
+
+/// Each candidate's criterion and its standard error: the mean of its margins clipped to
+/// `±clip` over the runs `take` accepts.
+fn criteria(
+    records: &[(Vec<f64>, Vec<bool>)],
+    clip: f64,
+    take: impl Fn(&usize) -> bool,
+) -> Vec<(f64, f64)> {
+    records
+        .iter()
+        .map(|(margins, _)| {
+            let kept: Vec<f64> = (0..margins.len())
+                .filter(&take)
+                .map(|i| clipped(margins[i], clip))
+                .collect();
+            crate::stats::mean_and_se(&kept)
+        })
+        .collect()
+}
+
+/// The candidate with the best criterion (ties: the first).
+fn best_of(criteria: &[(f64, f64)]) -> usize {
+    (0..criteria.len())
+        .max_by(|&a, &b| criteria[a].0.total_cmp(&criteria[b].0).then(b.cmp(&a)))
+        .unwrap_or(0)
+}
+
+/// The simplest candidate within one standard error of the best (see the module docs).
+fn keep(rows: &[SelectionRow], criteria: &[(f64, f64)]) -> usize {
+    let best = best_of(criteria);
+    let bar = criteria[best].0 - criteria[best].1;
+    // One onset for every stuck observer is simpler than one each.
+    let simplest = |r: &SelectionRow| {
+        (
+            r.protocol != Protocol::DetectThenIsolate,
+            [
+                r.q_scale,
+                r.q_xyz_scale,
+                r.trim_fraction,
+                r.change_point_drift.unwrap_or(0.0),
+                f64::from(u8::from(
+                    r.onset == Some(OnsetSource::PerObserverChangePoint),
+                )),
+            ],
+        )
+    };
+    (0..rows.len())
+        .filter(|&i| criteria[i].0 >= bar)
+        .min_by(|&a, &b| {
+            let (ka, kb) = (simplest(&rows[a]), simplest(&rows[b]));
+            ka.0.cmp(&kb.0)
+                .then_with(|| {
+                    ka.1.iter()
+                        .zip(&kb.1)
+                        .map(|(x, y)| x.total_cmp(y))
+                        .find(|o| o.is_ne())
+                        .unwrap_or(std::cmp::Ordering::Equal)
+                })
+                .then(a.cmp(&b))
+        })
+        .unwrap_or(best)
 }
 
 #[cfg(test)]
@@ -454,9 +636,65 @@ mod tests {
         assert!(ok && (m - ln(2.0 / 1.5)).abs() < 1e-12);
         // Below the level a faulty run is called healthy; margins are clipped at ±1.
         let (m, ok, alarmed) = judge(&d, &score, 2, 0, 2, dti, Some(2.0), 100.0);
-        assert!(!alarmed && !ok && m == -MARGIN_CLIP);
+        assert!(!alarmed && !ok && (m - ln(2.0 / 100.0)).abs() < 1e-12);
+        assert_eq!(clipped(m, MARGIN_CLIP), -MARGIN_CLIP);
+        assert_eq!(clipped(f64::NAN, 0.1), -0.1);
         // A statistic the bank could not compute raises the alarm.
         let (_, _, alarmed) = judge(&d, &score, 0, 0, 2, dti, Some(f64::NAN), 1.5);
         assert!(alarmed);
+    }
+
+    fn row(q_scale: f64, protocol: Protocol) -> SelectionRow {
+        SelectionRow {
+            bank: "b".into(),
+            q_scale,
+            q_xyz_scale: 1.0,
+            trim_fraction: 0.0,
+            change_point_drift: None,
+            onset: None,
+            protocol,
+            statistic: None,
+            criterion: f64::NAN,
+            criterion_se: f64::NAN,
+            correct: 0,
+            n: 0,
+            healthy_alarms: 0,
+            healthy: 0,
+            within_one_se: false,
+            chosen: false,
+        }
+    }
+
+    #[test]
+    fn the_clip_decides_between_confident_mistakes_and_narrow_right_answers() {
+        // Candidate 0 is right on 8 of 10 runs by a factor of 20 and wrong on 2 by a factor of
+        // 1.1; candidate 1 is right on every run by 1 %.
+        let wide: Vec<f64> = (0..10)
+            .map(|i| if i < 8 { 20f64.ln() } else { -(1.1f64.ln()) })
+            .collect();
+        let records = vec![
+            (wide.clone(), wide.iter().map(|&v| v > 0.0).collect()),
+            (vec![1.01f64.ln(); 10], vec![true; 10]),
+        ];
+        let rows = vec![row(1.0, Protocol::ArgminAll), row(1.0, Protocol::ArgminAll)];
+        let all = |_: &usize| true;
+        // A factor of e counts as certain: the confident candidate is best, the other more
+        // than one SE below.
+        assert_eq!(keep(&rows, &criteria(&records, 1.0, all)), 0);
+        // A clip below both margins counts right decisions: the narrow candidate.
+        assert_eq!(keep(&rows, &criteria(&records, 0.001, all)), 1);
+        // Within one SE the simplest wins: the smaller factor, detect-then-isolate first.
+        let rows = vec![
+            row(1.0, Protocol::DetectThenIsolate),
+            row(0.1, Protocol::ArgminAll),
+        ];
+        let flat = vec![
+            (vec![0.5, 0.6], vec![true; 2]),
+            (vec![0.55, 0.6], vec![true; 2]),
+        ];
+        assert_eq!(keep(&rows, &criteria(&flat, 1.0, all)), 0);
+        // Only the runs taken count.
+        let c = criteria(&flat, 1.0, |&i| i == 0);
+        assert_eq!((c[0].0, c[1].0), (0.5, 0.55));
     }
 }
