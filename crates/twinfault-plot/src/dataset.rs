@@ -6,23 +6,25 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use twinfault_data::{Dataset, Source, Trajectory};
 
+use crate::draw::{COLUMN, STROKE, colour};
 use crate::error::PlotError;
-use crate::figures::series::two_columns;
-use crate::render::{TITLE, colour, file_part, font, render, s};
-use crate::timeseries::{Line, Panel, time_range};
+use crate::names::file_part;
+use crate::render::render;
+use crate::timeseries::{Line, Panel, TwoColumns, time_range};
 
 /// Width of a dataset figure.
-pub(crate) const WIDTH: u32 = 1400;
+pub(crate) const WIDTH: u32 = COLUMN;
 
 /// Height of a dataset figure for `joints` actuated joints.
 pub(crate) fn height(joints: usize) -> u32 {
-    80 + 220 * joints.max(3) as u32
+    90 + 300 * joints.max(3) as u32
 }
 
-/// Draws one PNG per label present in the dataset at `dir` into `out`:
+/// Draws one figure per label present in the dataset at `dir` into `out`:
 /// `label_<id>_<name>.png` shows the first trajectory of that label — each actuated joint's
 /// command (dashed) against its reported position (degrees) on the left, x, y, z (mm) on the
-/// right, and the fault onset as a red dashed line. Returns the paths written, by label id.
+/// right, and the fault onset as a red dashed line. Each is written as `.png`, `.svg` and
+/// `.pdf` (see [`plot_results`](crate::plot_results)). Returns the PNG paths, by label id.
 ///
 /// A dataset without trajectories is an error; a trajectory without finite values is skipped.
 pub fn plot_dataset(dir: &Path, out: &Path) -> Result<Vec<PathBuf>, PlotError> {
@@ -74,7 +76,7 @@ fn label_figure(
                 Line::new(
                     Some("command".into()),
                     RGBColor(120, 120, 120),
-                    2,
+                    STROKE,
                     t,
                     column(&tr.cmd, j),
                 )
@@ -82,7 +84,7 @@ fn label_figure(
                 Line::new(
                     Some("reported position".into()),
                     colour(0),
-                    2,
+                    STROKE,
                     t,
                     column(&tr.pos, j),
                 ),
@@ -109,7 +111,7 @@ fn label_figure(
         .iter()
         .enumerate()
         .map(|(axis, a)| {
-            let line = Line::new(None, BLACK, 2, t, tr.xyz.iter().map(|p| p[axis] * 1e3));
+            let line = Line::new(None, BLACK, STROKE, t, tr.xyz.iter().map(|p| p[axis] * 1e3));
             let mut p = Panel::new(format!("{a} (mm)"), vec![line]);
             p.caption = Some(format!("end effector {a}"));
             p.markers = onset.clone();
@@ -125,18 +127,18 @@ fn label_figure(
         Source::Real => "real",
     };
     let fault = match (tr.fault_motor, tr.fault_onset_s) {
-        (Some(m), Some(o)) if o.is_finite() => format!(", fault on motor {m} from {o:.2} s"),
-        (Some(m), _) => format!(", fault on motor {m}"),
+        (Some(m), Some(o)) if o.is_finite() => format!(", motor {m} from {o:.2} s"),
+        (Some(m), _) => format!(", motor {m}"),
         _ => String::new(),
     };
-    let title = format!(
-        "Label {} ({name}): {source} trajectory {}{fault}",
-        tr.label, tr.id
-    );
+    let title = format!("Label {} ({name}), {source} #{}{fault}", tr.label, tr.id);
     let rows = n.max(3);
-    render(path, (WIDTH, height(n)), |root| {
-        let area = root.titled(&title, font(TITLE)).map_err(s)?;
-        two_columns(&area, &joints, &xyz, rows, x)
-    })
-    .map(Some)
+    let figure = TwoColumns {
+        title,
+        left: joints,
+        right: xyz,
+        rows,
+        x,
+    };
+    render(path, (WIDTH, height(n)), &figure).map(Some)
 }

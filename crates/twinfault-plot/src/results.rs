@@ -9,7 +9,7 @@ use twinfault_experiments::results::{
 
 use crate::error::PlotError;
 use crate::figures::{accuracy, confusion, onset, residuals, series, sweep, timing};
-use crate::render::file_part;
+use crate::names::file_part;
 
 /// Reads `path` as text; `None` if it does not exist (any other I/O error is an error).
 fn read_optional(path: &Path) -> Result<Option<String>, PlotError> {
@@ -32,27 +32,35 @@ fn parse_json<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result
 }
 
 /// Draws every figure of the results folder `dir` (as written by `twinfault run`) into
-/// `dir/figures/` and returns the paths written, in drawing order.
+/// `dir/figures/` and returns the PNG paths written, in drawing order; each has an `.svg` and a
+/// `.pdf` of the same drawing beside it.
 ///
 /// `metrics.json` is required; `predictions.csv`, `timing.csv` and `traces.json` are optional
 /// and their figures are skipped when they are absent. A figure without any finite data to show
 /// (an empty trace, all values NaN) is skipped as well. Figures, each written atomically:
 ///
-/// - `observers_<set>_<trajectory>.png` (traces): observed x, y, z (mm) and each observer's
-///   one-step prediction, with its residual RMSE in the legend — the paper's Figs. 3–4;
+/// - `observers_<set>_<trajectory>.png` (traces): each observer's residual, the distance of its
+///   one-step prediction from the observed position (mm), one panel per observer on a shared
+///   scale, with its RMSE — the paper's Figs. 3–4;
 /// - `confusion_<set>_<method>.png` (metrics): the confusion matrix with counts, shaded by the
 ///   share of each true label, titled with the accuracy;
-/// - `accuracy.png` (metrics): accuracy per test set and method with Wilson 95 % intervals and
-///   the paper's 94 % (bank) and 61 % (LSTM) as reference lines;
-/// - `timing.png` (timing): seconds per trajectory on a log scale, with the research group's
-///   Simulink twin (8 s per trajectory) next to `twin_generation`;
+/// - `accuracy.png` (metrics): accuracy (0–100 %) per test set and method with Wilson 95 %
+///   intervals, each bar's n its own (a method may see part of a set), and the paper's 94 %
+///   (bank) and 61 % (LSTM) as reference lines;
+/// - `timing.png` (timing): a dot plot of seconds per trajectory on a log axis, a row per
+///   method and a marker per test set, with the twin generation and the research group's
+///   Simulink twin (8 s per trajectory);
 /// - `residuals.png` (predictions): per test set, box plots and points of each observer's
 ///   residual RMSE (mm, log scale) of the `mekf_surrogate` bank, grouped by true label;
 /// - `surrogate_free_run_<source>.png` (traces; `_<trajectory>` appended when a source has
 ///   several): x, y, z truth against the free-running surrogate;
 /// - `fidelity.png` (traces, if measured): a real run against its replay in the twin, joints
 ///   (degrees, with the command) and x, y, z (mm);
-/// - `sweep.png` (traces, noise sweeps): accuracy against the xyz noise standard deviation.
+/// - `sweep.png` (traces, noise sweeps): accuracy against the xyz noise standard deviation,
+///   with Wilson 95 % intervals from the saved counts.
+///
+/// Methods and test sets appear under readable names (`paper's bank (surrogate)`,
+/// `real (drop)`); file names keep the identifiers of the results.
 pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let metrics_path = dir.join(files::METRICS);
     let Some(text) = read_optional(&metrics_path)? else {

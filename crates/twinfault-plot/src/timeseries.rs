@@ -6,9 +6,10 @@ use std::ops::Range;
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
-use crate::render::{
-    Area, CAPTION, DESC, Drawn, LABEL, finite_bounds, finite_runs, font, padded, plottable, s,
+use crate::draw::{
+    CAPTION, DESC, LABEL, finite_bounds, finite_runs, font, padded, plottable, titled_lines,
 };
+use crate::render::{Area, Drawn, Figure, s};
 
 /// One curve of a panel.
 pub(crate) struct Line {
@@ -61,6 +62,8 @@ pub(crate) struct Panel {
     pub markers: Vec<(f64, String)>,
     /// Whether to draw the legend in this panel.
     pub legend: bool,
+    /// A fixed y range (shared by panels that are compared); the data's, padded, without.
+    pub y_range: Option<Range<f64>>,
 }
 
 impl Panel {
@@ -72,6 +75,7 @@ impl Panel {
             lines,
             markers: Vec::new(),
             legend: false,
+            y_range: None,
         }
     }
 }
@@ -94,36 +98,48 @@ pub(crate) fn time_range<'a>(panels: impl IntoIterator<Item = &'a Panel>) -> Opt
 }
 
 /// Draws `panel` into `area` over time range `x`; `x_desc` labels the time axis (bottom panels).
-pub(crate) fn draw_panel(
-    area: &Area<'_>,
+pub(crate) fn draw_panel<DB: DrawingBackend>(
+    area: &Area<DB>,
     panel: &Panel,
     x: Range<f64>,
     x_desc: Option<&str>,
 ) -> Drawn {
-    let y = padded(finite_bounds(panel.lines.iter().flat_map(|l| {
-        l.points
-            .iter()
-            .filter(|(t, _)| plottable(*t))
-            .map(|(_, y)| *y)
-    })));
+    let y = panel.y_range.clone().unwrap_or_else(|| {
+        padded(finite_bounds(panel.lines.iter().flat_map(|l| {
+            l.points
+                .iter()
+                .filter(|(t, _)| plottable(*t))
+                .map(|(_, y)| *y)
+        })))
+    });
     let mut builder = ChartBuilder::on(area);
     builder
         .margin(8)
-        .margin_right(20)
-        .x_label_area_size(if x_desc.is_some() { 50 } else { 30 })
-        .y_label_area_size(80);
+        .margin_right(30)
+        .x_label_area_size(if x_desc.is_some() {
+            DESC + LABEL + 30
+        } else {
+            LABEL + 16
+        })
+        .y_label_area_size(DESC + LABEL * 3);
     if let Some(c) = &panel.caption {
         builder.caption(c, font(CAPTION));
     }
     let mut chart = builder
         .build_cartesian_2d(x.clone(), y.clone())
         .map_err(s)?;
+    let y_span = y.end - y.start;
+    let x_span = x.end - x.start;
+    let y_fmt = move |v: &f64| tick_label(*v, y_span);
+    let x_fmt = move |v: &f64| tick_label(*v, x_span);
     let mut mesh = chart.configure_mesh();
     mesh.y_desc(panel.y_desc.as_str())
+        .y_label_formatter(&y_fmt)
+        .x_label_formatter(&x_fmt)
         .label_style(font(LABEL))
         .axis_desc_style(font(DESC))
-        .x_labels(10)
-        .y_labels(6)
+        .x_labels(6)
+        .y_labels(4)
         .light_line_style(WHITE);
     if let Some(d) = x_desc {
         mesh.x_desc(d);
@@ -152,10 +168,10 @@ pub(crate) fn draw_panel(
             let anno = anno.label(label.as_str());
             if line.dashed {
                 anno.legend(move |(x, y)| {
-                    DashedPathElement::new(vec![(x, y), (x + 22, y)], 6, 3, key)
+                    DashedPathElement::new(vec![(x, y), (x + 36, y)], 8, 5, key)
                 });
             } else {
-                anno.legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], key));
+                anno.legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 36, y)], key));
             }
         }
     }
@@ -163,7 +179,7 @@ pub(crate) fn draw_panel(
         if !plottable(*t) || !x.contains(t) {
             continue;
         }
-        let style = RED.stroke_width(2);
+        let style = RED.stroke_width(3);
         let anno = chart
             .draw_series(std::iter::once(DashedPathElement::new(
                 vec![(*t, y.start), (*t, y.end)],
@@ -175,7 +191,7 @@ pub(crate) fn draw_panel(
         if i == 0 {
             labelled = true;
             anno.label(label.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 36, y)], style));
         }
     }
     if panel.legend && labelled {
@@ -185,6 +201,7 @@ pub(crate) fn draw_panel(
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .label_font(font(LABEL))
+            .legend_area_size(50)
             .draw()
             .map_err(s)?;
     }
@@ -192,14 +209,88 @@ pub(crate) fn draw_panel(
 }
 
 /// Draws `panels` stacked top to bottom in `area`, the time axis labelled on the last one.
-pub(crate) fn draw_stack(area: &Area<'_>, panels: &[Panel], x: Range<f64>) -> Drawn {
+pub(crate) fn draw_stack<DB: DrawingBackend>(
+    area: &Area<DB>,
+    panels: &[Panel],
+    x: Range<f64>,
+) -> Drawn {
     if panels.is_empty() {
         return Ok(());
     }
-    let rows = area.split_evenly((panels.len(), 1));
-    for (i, (panel, row)) in panels.iter().zip(&rows).enumerate() {
-        let desc = (i + 1 == panels.len()).then_some("time (s)");
-        draw_panel(row, panel, x.clone(), desc)?;
+    // The bottom panel also holds the time axis' description: it gets that much more height,
+    // so every plot is the same size.
+    let (_, h) = area.dim_in_pixel();
+    let extra = (DESC + 14) as i32;
+    let n = panels.len() as i32;
+    let each = ((h as i32 - extra) / n).max(1);
+    let mut rest = area.clone();
+    for (i, panel) in panels.iter().enumerate() {
+        let last = i + 1 == panels.len();
+        let (row, below) = if last {
+            (rest.clone(), rest.clone())
+        } else {
+            rest.split_vertically(each)
+        };
+        draw_panel(&row, panel, x.clone(), last.then_some("time (s)"))?;
+        rest = below;
     }
     Ok(())
+}
+
+/// Tick labels with as many decimals as a range of `span` needs: `50`, `2.5`, `0.25`.
+fn tick_label(v: f64, span: f64) -> String {
+    if span >= 20.0 {
+        format!("{v:.0}")
+    } else if span >= 2.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+/// A titled stack of panels over a common time axis (observer, free-run figures).
+pub(crate) struct Stack {
+    /// Figure title, one or more lines.
+    pub title: Vec<String>,
+    /// Panels, top to bottom.
+    pub panels: Vec<Panel>,
+    /// Time range.
+    pub x: Range<f64>,
+}
+
+impl Figure for Stack {
+    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+        let area = titled_lines(root, &self.title)?;
+        draw_stack(&area, &self.panels, self.x.clone())
+    }
+}
+
+/// A titled figure of two columns of panels (fidelity and dataset figures): joints on the left,
+/// x, y, z on the right, `rows` rows each.
+pub(crate) struct TwoColumns {
+    /// Figure title.
+    pub title: String,
+    /// Left column, top to bottom.
+    pub left: Vec<Panel>,
+    /// Right column, top to bottom.
+    pub right: Vec<Panel>,
+    /// Rows of each column.
+    pub rows: usize,
+    /// Time range.
+    pub x: Range<f64>,
+}
+
+impl Figure for TwoColumns {
+    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+        let area = titled_lines(root, std::slice::from_ref(&self.title))?;
+        let (l, r) = area.split_horizontally(area.dim_in_pixel().0 / 2);
+        for (col, panels) in [(l, &self.left), (r, &self.right)] {
+            let cells = col.split_evenly((self.rows, 1));
+            for (i, (p, cell)) in panels.iter().zip(&cells).enumerate() {
+                let desc = (i + 1 == panels.len()).then_some("time (s)");
+                draw_panel(cell, p, self.x.clone(), desc)?;
+            }
+        }
+        Ok(())
+    }
 }

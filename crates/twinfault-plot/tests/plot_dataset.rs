@@ -1,11 +1,11 @@
-//! `plot_dataset` on a tiny synthetic dataset written by `Dataset::write`: one PNG per label
-//! present, of the documented size, and errors that name what is wrong.
+//! `plot_dataset` on a tiny synthetic dataset written by `Dataset::write`: one figure per label
+//! present (PNG of the documented size, SVG, PDF), and errors that name what is wrong.
 
 mod common;
 
 use std::path::Path;
 
-use common::{keep_for_review, listing, png_size};
+use common::{keep_for_review, listing, png_size, with_siblings};
 use twinfault_data::{
     Dataset, Manifest, RobotInfo, SCHEMA_VERSION, Source, Trajectory, label_names,
 };
@@ -113,11 +113,11 @@ fn one_figure_per_label_present() {
         .collect();
     assert_eq!(names, want);
     keep_for_review(&out, "dataset");
-    assert_eq!(listing(&out), want);
+    assert_eq!(listing(&out), with_siblings(&want));
     for name in want {
         let (w, h, bytes) = png_size(&out.join(name));
-        // 80 px title + 220 px per joint row (5 joints).
-        assert_eq!((w, h), (1400, 1180), "{name}");
+        // 90 px title + 300 px per joint row (5 joints).
+        assert_eq!((w, h), (1050, 1590), "{name}");
         assert!(bytes > 20_000, "{name}: only {bytes} bytes");
     }
 }

@@ -1,13 +1,13 @@
 //! `plot_results` on a small synthetic results folder written with the experiments crate's own
-//! writers: every figure appears, is a PNG of the documented size, and nothing else is left in
-//! `figures/`.
+//! writers: every figure appears as a PNG of the documented size with its SVG and PDF beside
+//! it, and nothing else is left in `figures/`.
 
 mod common;
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use common::{keep_for_review, listing, png_size};
+use common::{keep_for_review, listing, metrics_of, png_size, with_siblings};
 use twinfault_experiments::fidelity::{Fidelity, FidelityRow, FidelityTrace};
 use twinfault_experiments::results::{
     DetectionTrace, FreeRunTrace, MethodMetrics, Metrics, ObserverTrace, Prediction, SweepPoint,
@@ -56,17 +56,7 @@ fn metrics() -> Metrics {
             },
         );
     }
-    Metrics {
-        experiment: "synthetic".into(),
-        test_sets,
-        surrogate: serde_json::json!({}),
-        twin: serde_json::json!({}),
-        calibration: serde_json::Value::Null,
-        stage_seconds: BTreeMap::new(),
-        stage_cached: BTreeMap::new(),
-        version: "test".into(),
-        provenance: Default::default(),
-    }
+    metrics_of("synthetic", test_sets)
 }
 
 fn predictions() -> Vec<Prediction> {
@@ -240,25 +230,37 @@ fn write_results(dir: &Path) {
     write_json(&dir.join(files::TRACES), &traces()).unwrap();
 }
 
-/// (file name, width, height) of every figure of the synthetic folder.
-fn expected() -> Vec<(String, u32, u32)> {
+/// (file name, width, height) of every figure of the synthetic folder; no height where it
+/// follows the legend's layout.
+fn expected() -> Vec<(String, u32, Option<u32>)> {
     let mut v = vec![
-        ("observers_real_2024_10_03_0.png".to_string(), 1000, 900),
-        ("observers_real_2024_10_03_3.png".to_string(), 1000, 900),
-        ("detection_real_2024_10_03_3.png".to_string(), 1000, 500),
-        ("accuracy.png".to_string(), 1200, 650),
-        // 3 rows + the Simulink reference: the minimum height.
-        ("timing.png".to_string(), 1100, 420),
-        // 50 px title + 460 px per test set.
-        ("residuals.png".to_string(), 1300, 970),
-        ("surrogate_free_run_twin.png".to_string(), 1000, 900),
-        // 80 px title + 240 px per joint row (4 joints).
-        ("fidelity.png".to_string(), 1400, 1040),
-        ("sweep.png".to_string(), 1200, 650),
+        // 140 px title + 250 px per observer (3).
+        (
+            "observers_real_2024_10_03_0.png".to_string(),
+            1050,
+            Some(890),
+        ),
+        (
+            "observers_real_2024_10_03_3.png".to_string(),
+            1050,
+            Some(890),
+        ),
+        (
+            "detection_real_2024_10_03_3.png".to_string(),
+            1050,
+            Some(800),
+        ),
+        ("accuracy.png".to_string(), 1050, None),
+        ("timing.png".to_string(), 1050, None),
+        ("residuals.png".to_string(), 1050, None),
+        ("surrogate_free_run_twin.png".to_string(), 1050, Some(1100)),
+        // 90 px title + 300 px per joint row (4 joints).
+        ("fidelity.png".to_string(), 1050, Some(1290)),
+        ("sweep.png".to_string(), 1050, None),
     ];
     for set in SETS {
         for m in [method::LSTM_CLASSIFIER, method::MEKF_SURROGATE] {
-            v.push((format!("confusion_{set}_{m}.png"), 1000, 900));
+            v.push((format!("confusion_{set}_{m}.png"), 1050, Some(1050)));
         }
     }
     v.sort();
@@ -282,11 +284,15 @@ fn every_figure_is_a_png_of_the_documented_size() {
     let want = expected();
     assert_eq!(names, want.iter().map(|w| w.0.clone()).collect::<Vec<_>>());
     keep_for_review(&fig_dir, "results");
-    // No temporary files left beside the figures.
-    assert_eq!(listing(&fig_dir), names);
+    // Each figure in three formats, and no temporary files left beside them.
+    assert_eq!(listing(&fig_dir), with_siblings(&names));
     for (name, w, h) in want {
         let (pw, ph, bytes) = png_size(&fig_dir.join(&name));
-        assert_eq!((pw, ph), (w, h), "{name}");
+        assert_eq!(pw, w, "{name}");
+        match h {
+            Some(h) => assert_eq!(ph, h, "{name}"),
+            None => assert!((400..3000).contains(&ph), "{name}: {ph} px high"),
+        }
         // A blank white figure of this size encodes to a few kB; text and curves take more.
         assert!(
             bytes > 20_000,
@@ -304,7 +310,7 @@ fn redrawing_replaces_the_figures() {
     assert_eq!(first, again);
     assert_eq!(
         listing(&root.path().join(files::FIGURES)).len(),
-        expected().len()
+        3 * expected().len()
     );
 }
 

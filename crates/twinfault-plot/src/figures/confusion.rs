@@ -6,11 +6,15 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, VPos};
 use twinfault_experiments::results::MethodMetrics;
 
+use crate::draw::{
+    COLUMN, DESC, LABEL, TITLE, font, text, text_width, titled_lines, vertical_text,
+};
 use crate::error::PlotError;
-use crate::render::{DESC, LABEL, TITLE, file_part, render, s, short_label, text, vertical_text};
+use crate::names::{file_part, method_name, set_name, short_label};
+use crate::render::{Area, Drawn, Figure, render, s};
 
 /// Size of a confusion-matrix figure.
-pub(crate) const SIZE: (u32, u32) = (1000, 900);
+pub(crate) const SIZE: (u32, u32) = (COLUMN, 1050);
 
 /// Cell colour for a row share in 0..=1: white to dark blue.
 fn shade(share: f64) -> RGBColor {
@@ -42,52 +46,98 @@ pub(crate) fn confusion(
     let total: usize = (0..k)
         .map(|i| (0..k).map(|j| cell(i, j)).sum::<usize>())
         .sum();
-    let n = if n == 0 { total } else { n };
+    // The method's own count: it may have seen only part of the set.
+    let n = if total == 0 { n } else { total };
     let pct = if n == 0 {
         0.0
     } else {
         100.0 * m.correct as f64 / n as f64
     };
-    let title = format!("{method} on {set}: {}/{n} = {pct:.1} %", m.correct);
+    let title = [
+        method_name(method),
+        format!("{}: {}/{n} = {pct:.1} %", set_name(set), m.correct),
+    ];
     let path = dir.join(format!(
         "confusion_{}_{}.png",
         file_part(set),
         file_part(method)
     ));
     let names: Vec<String> = labels.iter().map(|l| short_label(l)).collect();
-    render(&path, SIZE, |root| {
-        let area = root.titled(&title, crate::render::font(TITLE)).map_err(s)?;
+    let cells = (0..k)
+        .map(|i| (0..k).map(|j| cell(i, j)).collect())
+        .collect();
+    let figure = Confusion {
+        title,
+        names,
+        cells,
+    };
+    render(&path, SIZE, &figure).map(Some)
+}
+
+struct Confusion {
+    /// Two title lines: the method, then the set and the accuracy.
+    title: [String; 2],
+    /// Label names, in matrix order.
+    names: Vec<String>,
+    /// Counts, rows true and columns predicted label.
+    cells: Vec<Vec<usize>>,
+}
+
+impl Figure for Confusion {
+    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+        let k = self.names.len();
+        let area = titled_lines(root, &self.title)?;
         let (w, h) = area.dim_in_pixel();
-        // A square matrix with room for the row labels on the left and column labels below.
-        let side = (w as i32 - 260).min(h as i32 - 130).max(50);
-        let x0 = 200 + (w as i32 - 260 - side).max(0) / 2;
-        let y0 = 20;
-        let mut chart = ChartBuilder::on(&area.shrink((x0, y0), (side as u32, side as u32)))
+        let name_w = self
+            .names
+            .iter()
+            .map(|n| text_width(n, DESC))
+            .max()
+            .unwrap_or(100) as i32;
+        // Column names wider than a cell turn upright so they do not run into each other
+        // (the cells are at most the width less the row names, over k).
+        let upright = (name_w + 16) * k as i32 > w as i32 - name_w - DESC as i32 - 80;
+        let left = name_w + DESC as i32 + 50;
+        let below = if upright {
+            name_w + 30
+        } else {
+            DESC as i32 + 20
+        } + DESC as i32
+            + 30;
+        let side = (w as i32 - left - 30).min(h as i32 - below - 20).max(50);
+        let x0 = left + (w as i32 - left - 30 - side).max(0) / 2;
+        let mut chart = ChartBuilder::on(&area.shrink((x0, 10), (side as u32, side as u32)))
             .build_cartesian_2d(0f64..k as f64, 0f64..k as f64)
             .map_err(s)?;
-        for i in 0..k {
-            let row: usize = (0..k).map(|j| cell(i, j)).sum();
-            for j in 0..k {
-                let c = cell(i, j);
-                let share = if row == 0 { 0.0 } else { c as f64 / row as f64 };
+        let count_size = if k <= 6 { TITLE } else { LABEL };
+        for (i, row) in self.cells.iter().enumerate() {
+            let total: usize = row.iter().sum();
+            for (j, &c) in row.iter().enumerate() {
+                let share = if total == 0 {
+                    0.0
+                } else {
+                    c as f64 / total as f64
+                };
                 // Row 0 (the first true label) at the top.
                 let y = (k - 1 - i) as f64;
-                let (x, y1) = (j as f64, y + 1.0);
+                let x = j as f64;
                 chart
                     .draw_series([Rectangle::new(
-                        [(x, y), (x + 1.0, y1)],
+                        [(x, y), (x + 1.0, y + 1.0)],
                         shade(share).filled(),
                     )])
                     .map_err(s)?;
                 let colour = if share > 0.55 { WHITE } else { BLACK };
-                let size = if k <= 6 { 26 } else { 20 };
                 let centre = chart.backend_coord(&(x + 0.5, y + 0.5));
                 root.draw(&Text::new(
                     c.to_string(),
                     centre,
-                    crate::render::font(size).color(&colour).pos(
-                        plotters::style::text_anchor::Pos::new(HPos::Center, VPos::Center),
-                    ),
+                    font(count_size)
+                        .color(&colour)
+                        .pos(plotters::style::text_anchor::Pos::new(
+                            HPos::Center,
+                            VPos::Center,
+                        )),
                 ))
                 .map_err(s)?;
             }
@@ -95,7 +145,7 @@ pub(crate) fn confusion(
         // Grid and frame.
         for g in 0..=k {
             let g = g as f64;
-            let grey = RGBColor(180, 180, 180);
+            let grey = RGBColor(180, 180, 180).stroke_width(2);
             chart
                 .draw_series([
                     PathElement::new(vec![(g, 0.0), (g, k as f64)], grey),
@@ -106,60 +156,46 @@ pub(crate) fn confusion(
         chart
             .draw_series([Rectangle::new(
                 [(0.0, 0.0), (k as f64, k as f64)],
-                BLACK.stroke_width(2),
+                BLACK.stroke_width(3),
             )])
             .map_err(s)?;
         // Label names: columns below, rows to the left.
-        let label_size = if k <= 6 { DESC } else { LABEL };
-        for (j, name) in names.iter().enumerate() {
+        for (j, name) in self.names.iter().enumerate() {
             let (px, py) = chart.backend_coord(&(j as f64 + 0.5, 0.0));
-            text(
-                root,
-                name,
-                (px, py + 8),
-                label_size,
-                HPos::Center,
-                VPos::Top,
-            )?;
+            if upright {
+                let wn = text_width(name, DESC) as i32;
+                vertical_text(root, name, (px, py + 12 + wn / 2), DESC)?;
+            } else {
+                text(root, name, (px, py + 10), DESC, HPos::Center, VPos::Top)?;
+            }
         }
-        for (i, name) in names.iter().enumerate() {
+        for (i, name) in self.names.iter().enumerate() {
             let (px, py) = chart.backend_coord(&(0.0, (k - 1 - i) as f64 + 0.5));
-            text(
-                root,
-                name,
-                (px - 10, py),
-                label_size,
-                HPos::Right,
-                VPos::Center,
-            )?;
+            text(root, name, (px - 12, py), DESC, HPos::Right, VPos::Center)?;
         }
-        let (left, bottom) = chart.backend_coord(&(0.0, 0.0));
-        let (right, top) = chart.backend_coord(&(k as f64, k as f64));
+        let (left_px, bottom) = chart.backend_coord(&(0.0, 0.0));
+        let (right_px, top) = chart.backend_coord(&(k as f64, k as f64));
+        let label_h = if upright {
+            name_w + 30
+        } else {
+            DESC as i32 + 24
+        };
         text(
             root,
-            "predicted label",
-            ((left + right) / 2, bottom + 40),
-            DESC + 2,
+            "predicted label (shade: share of the row)",
+            ((left_px + right_px) / 2, bottom + label_h),
+            DESC,
             HPos::Center,
             VPos::Top,
         )?;
         vertical_text(
             root,
             "true label",
-            (left - 170, (top + bottom) / 2),
-            DESC + 2,
-        )?;
-        text(
-            root,
-            "cell shade: share of the true label's trajectories",
-            ((left + right) / 2, bottom + 72),
-            LABEL,
-            HPos::Center,
-            VPos::Top,
+            (left_px - name_w - 40, (top + bottom) / 2),
+            DESC,
         )?;
         Ok(())
-    })
-    .map(Some)
+    }
 }
 
 #[cfg(test)]
@@ -185,7 +221,7 @@ mod tests {
         .unwrap()
         .unwrap();
         let bytes = std::fs::read(&path).unwrap();
-        assert_eq!(&bytes[16..24], &[0, 0, 0x03, 0xe8, 0, 0, 0x03, 0x84]); // 1000 × 900
+        assert_eq!(&bytes[16..24], &[0, 0, 0x04, 0x1a, 0, 0, 0x04, 0x1a]); // 1050 × 1050
         if let Some(keep) = std::env::var_os("TWINFAULT_PLOT_KEEP") {
             std::fs::copy(
                 &path,

@@ -7,12 +7,14 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, VPos};
 use twinfault_experiments::results::Metrics;
 
+use crate::draw::{COLUMN, DESC, LABEL, font, text, text_width, titled_lines};
 use crate::error::PlotError;
-use crate::figures::accuracy::method_order;
-use crate::render::{DESC, LABEL, TITLE, font, method_colour, render, s, text, text_width};
+use crate::names::{method_colour, method_name, method_order, set_name};
+use crate::render::{Area, Drawn, Figure, render, s};
 
-/// Width of the figure; its height grows with the rows.
-const WIDTH: u32 = 1500;
+/// Width of the figure, two columns (7 in at 300 dpi: its row labels need the room); its
+/// height grows with the rows.
+const WIDTH: u32 = 2 * COLUMN;
 
 struct Row {
     label: String,
@@ -32,7 +34,9 @@ fn rows(metrics: &Metrics) -> Vec<Row> {
             let f = |k: &str| o.get(k).and_then(|v| v.as_f64()).filter(|v| v.is_finite());
             rows.push(Row {
                 label: format!(
-                    "{method} · {set}: {}/{} alarmed, {}/{} healthy alarmed, {} dated",
+                    "{}, {}: {}/{} alarmed, {}/{} healthy alarmed, {} dated",
+                    method_name(method),
+                    set_name(set),
                     u("detected"),
                     u("faulty"),
                     u("healthy_alarms"),
@@ -63,24 +67,33 @@ pub(crate) fn onset(dir: &Path, metrics: &Metrics) -> Result<Option<PathBuf>, Pl
         * 1.15;
     let label_w = rows
         .iter()
-        .map(|r| text_width(&r.label, LABEL) * 11 / 10)
+        .map(|r| text_width(&r.label, LABEL))
         .max()
         .unwrap_or(100)
-        .clamp(160, 900)
-        + 30;
-    let path = dir.join("onset.png");
-    let height = (170 + 52 * n as u32).max(420);
-    render(&path, (WIDTH, height), |root| {
-        let area = root
-            .titled(
-                "Faulty runs: median onset error (dark bar) and detection delay (pale bar)",
-                font(TITLE),
-            )
-            .map_err(s)?;
+        .clamp(160, 1500)
+        + 40;
+    let height = (200 + 110 * n as u32).max(500);
+    let figure = Onset { rows, top, label_w };
+    render(&dir.join("onset.png"), (WIDTH, height), &figure).map(Some)
+}
+
+struct Onset {
+    rows: Vec<Row>,
+    top: f64,
+    label_w: u32,
+}
+
+impl Figure for Onset {
+    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+        let (rows, top, label_w, n) = (&self.rows, self.top, self.label_w, self.rows.len());
+        let area = titled_lines(
+            root,
+            &["Faulty runs: median onset error (dark bar) and detection delay (pale bar)".into()],
+        )?;
         let mut chart = ChartBuilder::on(&area)
             .margin(10)
-            .margin_right(70)
-            .x_label_area_size(60)
+            .margin_right(140)
+            .x_label_area_size(DESC + LABEL + 40)
             .y_label_area_size(label_w)
             .build_cartesian_2d(0f64..top, -0.5f64..(n as f64 - 0.5))
             .map_err(s)?;
@@ -89,6 +102,7 @@ pub(crate) fn onset(dir: &Path, metrics: &Metrics) -> Result<Option<PathBuf>, Pl
             .disable_y_mesh()
             .disable_y_axis()
             .x_desc("seconds after the true onset")
+            .x_labels(6)
             .label_style(font(LABEL))
             .axis_desc_style(font(DESC))
             .light_line_style(WHITE)
@@ -135,6 +149,5 @@ pub(crate) fn onset(dir: &Path, metrics: &Metrics) -> Result<Option<PathBuf>, Pl
             )?;
         }
         Ok(())
-    })
-    .map(Some)
+    }
 }

@@ -8,18 +8,20 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, VPos};
 use twinfault_experiments::results::{Metrics, Prediction, method};
 
-use crate::error::PlotError;
-use crate::render::{
-    Area, CAPTION, DESC, Drawn, LABEL, Mark, TITLE, colour, decades, font, legend, log_tick,
-    log_ticks, render, s, short_label, text,
+use crate::draw::{
+    CAPTION, COLUMN, DESC, LABEL, Mark, STROKE, TopLegend, colour, decades, font, log_tick,
+    log_ticks, text, title_and_legend,
 };
+use crate::error::PlotError;
+use crate::names::{method_name, set_name, short_label};
+use crate::render::{Area, Drawn, Figure, render, s};
 
 /// Width of the residual figure.
-pub(crate) const WIDTH: u32 = 1300;
+pub(crate) const WIDTH: u32 = COLUMN;
 /// Height of one test set's panel.
-pub(crate) const PANEL_HEIGHT: u32 = 460;
+pub(crate) const PANEL_HEIGHT: u32 = 600;
 /// Title strip above the panels.
-pub(crate) const TITLE_HEIGHT: u32 = 50;
+pub(crate) const TITLE_HEIGHT: u32 = 80;
 
 /// Residuals of one test set: per true label (in label order), per observer, values in mm.
 struct SetResiduals {
@@ -116,39 +118,56 @@ pub(crate) fn residuals(
     if sets.is_empty() {
         return Ok(None);
     }
-    let path = dir.join("residuals.png");
-    let size = (WIDTH, TITLE_HEIGHT + PANEL_HEIGHT * sets.len() as u32);
-    render(&path, size, |root| {
-        let area = root
-            .titled(
-                "Residual RMSE per observer (mekf_surrogate), by true label",
-                font(TITLE),
-            )
-            .map_err(s)?;
-        let panels = area.split_evenly((sets.len(), 1));
-        for (set, panel) in sets.iter().zip(&panels) {
+    let mut entries: Vec<(Mark, String)> =
+        vec![(Mark::Line(BLACK, false), "median, box: quartiles".into())];
+    let observers = sets.iter().map(|r| &r.observers).max_by_key(|o| o.len());
+    for (o, name) in observers.into_iter().flatten().enumerate() {
+        entries.push((Mark::Square(colour(o)), format!("observer {name}")));
+    }
+    let key = TopLegend::new(entries);
+    let legend_h = key.height;
+    let size = (
+        WIDTH,
+        TITLE_HEIGHT + legend_h + 20 + PANEL_HEIGHT * sets.len() as u32,
+    );
+    let figure = Residuals { sets, legend: key };
+    render(&dir.join("residuals.png"), size, &figure).map(Some)
+}
+
+struct Residuals {
+    sets: Vec<SetResiduals>,
+    legend: TopLegend,
+}
+
+impl Figure for Residuals {
+    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+        let title = format!(
+            "Residual RMSE per observer, {}",
+            method_name(method::MEKF_SURROGATE)
+        );
+        let rest = title_and_legend(root, &title, &self.legend)?;
+        let panels = rest.split_evenly((self.sets.len(), 1));
+        for (set, panel) in self.sets.iter().zip(&panels) {
             draw_set(root, panel, set)?;
         }
         Ok(())
-    })
-    .map(Some)
+    }
 }
 
-fn draw_set(root: &Area<'_>, area: &Area<'_>, r: &SetResiduals) -> Drawn {
+fn draw_set<DB: DrawingBackend>(root: &Area<DB>, area: &Area<DB>, r: &SetResiduals) -> Drawn {
     let Some(y) = decades(r.values.iter().flatten().flatten().copied()) else {
         return Ok(());
     };
-    let (w, _) = area.dim_in_pixel();
-    let (plot_area, legend_area) = area.split_horizontally(w - 240);
     let groups = r.labels.len();
-    let mut chart = ChartBuilder::on(&plot_area)
+    let mut chart = ChartBuilder::on(area)
         .caption(
-            format!("{} ({} trajectories)", r.set, r.trajectories),
+            format!("{} ({} trajectories)", set_name(&r.set), r.trajectories),
             font(CAPTION),
         )
         .margin(10)
-        .x_label_area_size(55)
-        .y_label_area_size(80)
+        .margin_right(30)
+        .x_label_area_size(DESC * 2 + 40)
+        .y_label_area_size(DESC + LABEL * 2 + 20)
         .build_cartesian_2d(
             0f64..groups as f64,
             y.clone().log_scale().with_key_points(log_ticks(&y)),
@@ -158,7 +177,7 @@ fn draw_set(root: &Area<'_>, area: &Area<'_>, r: &SetResiduals) -> Drawn {
         .configure_mesh()
         .disable_x_mesh()
         .disable_x_axis()
-        .y_desc("residual RMSE (mm, log)")
+        .y_desc("RMSE (mm, log)")
         .y_label_formatter(&log_tick)
         .label_style(font(LABEL))
         .axis_desc_style(font(DESC))
@@ -190,21 +209,21 @@ fn draw_set(root: &Area<'_>, area: &Area<'_>, r: &SetResiduals) -> Drawn {
             let (lo, hi) = (v[0], v[v.len() - 1]);
             chart
                 .draw_series([
-                    PathElement::new(vec![(xc, lo), (xc, hi)], c.stroke_width(1)),
-                    PathElement::new(vec![(x0, med), (x1, med)], BLACK.stroke_width(2)),
+                    PathElement::new(vec![(xc, lo), (xc, hi)], c.stroke_width(2)),
+                    PathElement::new(vec![(x0, med), (x1, med)], BLACK.stroke_width(STROKE)),
                 ])
                 .map_err(s)?;
             chart
                 .draw_series([
                     Rectangle::new([(x0, q1), (x1, q3)], c.mix(0.35).filled()),
-                    Rectangle::new([(x0, q1), (x1, q3)], c.stroke_width(1)),
+                    Rectangle::new([(x0, q1), (x1, q3)], c.stroke_width(2)),
                 ])
                 .map_err(s)?;
             // Every trajectory as a point, spread deterministically across the box.
             chart
                 .draw_series(vals.iter().enumerate().map(|(k, &val)| {
                     let jitter = ((k as f64 * 0.618_034).fract() - 0.5) * bw * 0.6;
-                    Circle::new((xc + jitter, val), 2, c.filled())
+                    Circle::new((xc + jitter, val), 4, c.filled())
                 }))
                 .map_err(s)?;
         }
@@ -212,8 +231,8 @@ fn draw_set(root: &Area<'_>, area: &Area<'_>, r: &SetResiduals) -> Drawn {
         text(
             root,
             &short_label(&r.labels[g]),
-            (px, py + 8),
-            DESC,
+            (px, py + 10),
+            LABEL,
             HPos::Center,
             VPos::Top,
         )?;
@@ -223,21 +242,9 @@ fn draw_set(root: &Area<'_>, area: &Area<'_>, r: &SetResiduals) -> Drawn {
     text(
         root,
         "true label",
-        ((left + right) / 2, bottom + 32),
-        LABEL,
+        ((left + right) / 2, bottom + DESC as i32 + 24),
+        DESC,
         HPos::Center,
         VPos::Top,
-    )?;
-    let mut entries: Vec<(Mark, String)> = r
-        .observers
-        .iter()
-        .enumerate()
-        .map(|(o, name)| (Mark::Square(colour(o)), format!("observer {name}")))
-        .collect();
-    entries.insert(
-        0,
-        (Mark::Line(BLACK, false), "median; box: quartiles".into()),
-    );
-    let (lx, ly) = legend_area.get_base_pixel();
-    legend(root, (lx + 5, ly + 40), &entries)
+    )
 }

@@ -7,89 +7,100 @@ use plotters::prelude::*;
 use twinfault_experiments::fidelity::Fidelity;
 use twinfault_experiments::results::{DetectionTrace, FreeRunTrace, ObserverTrace};
 
+use crate::draw::{COLUMN, STROKE, colour};
 use crate::error::PlotError;
-use crate::render::{Area, Drawn, TITLE, colour, file_part, font, render, s, short_label};
-use crate::timeseries::{Line, Panel, draw_panel, draw_stack, time_range};
+use crate::names::{file_part, method_name, set_name, short_label};
+use crate::render::render;
+use crate::timeseries::{Line, Panel, Stack, TwoColumns, time_range};
 
 const AXES: [&str; 3] = ["x", "y", "z"];
 
 /// Size of the three-panel x/y/z figures.
-pub(crate) const XYZ_SIZE: (u32, u32) = (1000, 900);
+pub(crate) const XYZ_SIZE: (u32, u32) = (COLUMN, 1100);
+
+/// Size of the detection figure.
+pub(crate) const DETECTION_SIZE: (u32, u32) = (COLUMN, 800);
+
+/// Height of one observer's residual panel (px).
+pub(crate) const OBSERVER_PANEL: u32 = 250;
 
 fn mm(v: &[[f64; 3]], axis: usize, n: usize) -> impl Iterator<Item = f64> + '_ {
     v.iter().take(n).map(move |p| p[axis] * 1e3)
 }
 
-fn titled<'a>(area: &Area<'a>, title: &str) -> Result<Area<'a>, String> {
-    area.titled(title, font(TITLE)).map_err(s)
-}
-
-/// The file `<kind>_<set>_<trajectory>.png` of a one-run figure and its title, with the run's
-/// true and predicted labels.
+/// The file `<kind>_<set>_<trajectory>.png` of a one-run figure, the run's name and its true
+/// and predicted labels (the two title lines after the figure's kind).
 fn run_figure(
     dir: &Path,
     kind: &str,
-    what: &str,
     set: &str,
     trajectory: u32,
     (truth, predicted): (&str, &str),
-) -> (PathBuf, String) {
+) -> (PathBuf, String, String) {
     let path = dir.join(format!("{kind}_{}_{trajectory}.png", file_part(set)));
     let title = format!(
-        "{what}, {set} #{trajectory}: true {}, predicted {}",
+        "true {}, predicted {}",
         short_label(truth),
         short_label(predicted)
     );
-    (path, title)
+    (path, format!("{} #{trajectory}", set_name(set)), title)
 }
 
-/// `observers_<set>_<trajectory>.png`: observed x, y, z and each observer's one-step prediction.
+/// Distance (mm) between the observed and a predicted end-effector position, per step.
+fn distance_mm(observed: &[[f64; 3]], predicted: &[[f64; 3]], n: usize) -> Vec<f64> {
+    observed
+        .iter()
+        .zip(predicted)
+        .take(n)
+        .map(|(o, p)| (0..3).map(|i| (o[i] - p[i]).powi(2)).sum::<f64>().sqrt() * 1e3)
+        .collect()
+}
+
+/// `observers_<set>_<trajectory>.png`: each observer's residual, the distance of its one-step
+/// prediction from the observed position (mm), in a panel of its own on a shared scale (the
+/// predictions themselves lie on top of each other at any readable size).
 pub(crate) fn observers(dir: &Path, tr: &ObserverTrace) -> Result<Option<PathBuf>, PlotError> {
     let n = tr.t.len().min(tr.observed.len());
-    let panels: Vec<Panel> = (0..3)
-        .map(|axis| {
-            let mut lines = vec![Line::new(
-                Some("observed".into()),
-                BLACK,
-                4,
-                &tr.t[..n],
-                mm(&tr.observed, axis, n),
-            )];
-            for (i, (name, pred)) in tr.observers.iter().zip(&tr.predicted).enumerate() {
-                let rmse = tr
-                    .rmse
-                    .get(i)
-                    .filter(|v| v.is_finite())
-                    .map_or("n/a".to_string(), |v| format!("{:.2} mm", v * 1e3));
-                let label = format!("{} (RMSE {rmse})", short_label(name));
-                lines.push(Line::new(
-                    Some(label),
-                    colour(i),
-                    2,
-                    &tr.t[..n],
-                    mm(pred, axis, n),
-                ));
-            }
-            let mut p = Panel::new(format!("{} (mm)", AXES[axis]), lines);
-            p.legend = axis == 0;
+    let mut panels: Vec<Panel> = tr
+        .observers
+        .iter()
+        .zip(&tr.predicted)
+        .enumerate()
+        .map(|(i, (name, pred))| {
+            let d = distance_mm(&tr.observed, pred, n);
+            let line = Line::new(None, colour(i), STROKE, &tr.t[..n], d);
+            let rmse = tr
+                .rmse
+                .get(i)
+                .filter(|v| v.is_finite())
+                .map_or("n/a".to_string(), |v| format!("{:.2} mm", v * 1e3));
+            let mut p = Panel::new("mm", vec![line]);
+            p.caption = Some(format!("observer {}: RMSE {rmse}", short_label(name)));
             p
         })
         .collect();
     let Some(x) = time_range(&panels) else {
         return Ok(None);
     };
-    let (path, title) = run_figure(
+    let top = crate::draw::finite_bounds(
+        panels
+            .iter()
+            .flat_map(|p| p.lines.iter().flat_map(|l| l.points.iter().map(|q| q.1))),
+    )
+    .map_or(1.0, |(_, hi)| hi.max(1e-6));
+    for p in &mut panels {
+        p.y_range = Some(0.0..top * 1.05);
+    }
+    let (path, run, labels) = run_figure(
         dir,
         "observers",
-        "One-step predictions",
         &tr.set,
         tr.trajectory,
         (&tr.true_label, &tr.predicted_label),
     );
-    render(&path, XYZ_SIZE, |root| {
-        draw_stack(&titled(root, &title)?, &panels, x)
-    })
-    .map(Some)
+    let size = (COLUMN, 140 + OBSERVER_PANEL * panels.len() as u32);
+    let title = vec![format!("Residuals, {run}"), labels];
+    render(&path, size, &Stack { title, panels, x }).map(Some)
 }
 
 /// `detection_<set>_<trajectory>.png`: a bank's likelihood-ratio CUSUM of each fault observer
@@ -107,7 +118,7 @@ pub(crate) fn detection(dir: &Path, tr: &DetectionTrace) -> Result<Option<PathBu
             Line::new(
                 Some(short_label(name)),
                 colour(i + 1),
-                2,
+                STROKE,
                 &tr.t[..m],
                 g[..m].iter().copied(),
             )
@@ -122,7 +133,7 @@ pub(crate) fn detection(dir: &Path, tr: &DetectionTrace) -> Result<Option<PathBu
         Line::new(
             Some(format!("alarm level {:.1}", tr.threshold)),
             BLACK,
-            2,
+            STROKE,
             &[x.start, x.end],
             [tr.threshold; 2],
         )
@@ -135,7 +146,7 @@ pub(crate) fn detection(dir: &Path, tr: &DetectionTrace) -> Result<Option<PathBu
         lines.push(Line::new(
             Some(format!("alarm at {td:.2} s{onset}")),
             BLACK,
-            3,
+            STROKE + 1,
             &[td, td],
             [0.0, tr.threshold],
         ));
@@ -144,18 +155,20 @@ pub(crate) fn detection(dir: &Path, tr: &DetectionTrace) -> Result<Option<PathBu
     if let Some(t0) = tr.true_onset_s {
         panel.markers.push((t0, format!("true onset {t0:.2} s")));
     }
-    let (path, title) = run_figure(
+    let (path, run, labels) = run_figure(
         dir,
         "detection",
-        "Detection",
         &tr.set,
         tr.trajectory,
         (&tr.true_label, &tr.predicted_label),
     );
-    render(&path, (1000, 500), |root| {
-        draw_panel(&titled(root, &title)?, &panel, x, Some("time (s)"))
-    })
-    .map(Some)
+    let title = vec![format!("{}, {run}", method_name(&tr.method)), labels];
+    let figure = Stack {
+        title,
+        panels: vec![panel],
+        x,
+    };
+    render(&path, DETECTION_SIZE, &figure).map(Some)
 }
 
 /// `surrogate_free_run_<source>.png`: truth vs the surrogate running on its own predictions.
@@ -171,14 +184,14 @@ pub(crate) fn free_run(
                 Line::new(
                     Some("truth".into()),
                     BLACK,
-                    3,
+                    STROKE + 1,
                     &tr.t[..n],
                     mm(&tr.truth, axis, n),
                 ),
                 Line::new(
                     Some("surrogate free run".into()),
                     colour(0),
-                    2,
+                    STROKE,
                     &tr.t[..n],
                     mm(&tr.free_run, axis, n),
                 ),
@@ -208,14 +221,11 @@ pub(crate) fn free_run(
         )
     };
     let title = format!(
-        "Surrogate free run, {} trajectory {} (xyz RMSE {rmse})",
+        "Surrogate free run, {} #{}: RMSE {rmse}",
         tr.source, tr.trajectory
     );
-    let path = dir.join(name);
-    render(&path, XYZ_SIZE, |root| {
-        draw_stack(&titled(root, &title)?, &panels, x)
-    })
-    .map(Some)
+    let title = vec![title];
+    render(&dir.join(name), XYZ_SIZE, &Stack { title, panels, x }).map(Some)
 }
 
 /// `fidelity.png`: one run of the real robot against its replay in the twin, joints and xyz.
@@ -232,7 +242,7 @@ pub(crate) fn fidelity(dir: &Path, f: &Fidelity) -> Result<Option<PathBuf>, Plot
                     Line::new(
                         Some("command".into()),
                         RGBColor(150, 150, 150),
-                        2,
+                        STROKE,
                         t,
                         deg(c),
                     )
@@ -240,14 +250,14 @@ pub(crate) fn fidelity(dir: &Path, f: &Fidelity) -> Result<Option<PathBuf>, Plot
                 );
             }
             if let Some(r) = ex.real_joints.get(j) {
-                lines.push(Line::new(Some("real".into()), BLACK, 3, t, deg(r)));
+                lines.push(Line::new(Some("real".into()), BLACK, STROKE + 1, t, deg(r)));
             }
             if let Some(w) = ex.twin_joints.get(j) {
-                lines.push(Line::new(Some("twin".into()), colour(0), 2, t, deg(w)));
+                lines.push(Line::new(Some("twin".into()), colour(0), STROKE, t, deg(w)));
             }
             let mut p = Panel::new(format!("joint {} (°)", j + 1), lines);
             if let Some(r) = f.joint_rmse_deg.get(j).filter(|v| v.is_finite()) {
-                p.caption = Some(format!("motor {}: RMSE over all runs {r:.2}°", j + 1));
+                p.caption = Some(format!("motor {}: RMSE {r:.2}°", j + 1));
             }
             p.legend = j == 0;
             p
@@ -257,11 +267,17 @@ pub(crate) fn fidelity(dir: &Path, f: &Fidelity) -> Result<Option<PathBuf>, Plot
     let xyz: Vec<Panel> = (0..3)
         .map(|axis| {
             let lines = vec![
-                Line::new(Some("real".into()), BLACK, 3, t, mm(&ex.real_xyz, axis, n)),
+                Line::new(
+                    Some("real".into()),
+                    BLACK,
+                    STROKE + 1,
+                    t,
+                    mm(&ex.real_xyz, axis, n),
+                ),
                 Line::new(
                     Some("twin".into()),
                     colour(0),
-                    2,
+                    STROKE,
                     t,
                     mm(&ex.twin_xyz, axis, n),
                 ),
@@ -275,38 +291,21 @@ pub(crate) fn fidelity(dir: &Path, f: &Fidelity) -> Result<Option<PathBuf>, Plot
         return Ok(None);
     };
     let rows = m.max(3);
-    let size = (1400, 80 + 240 * rows as u32);
+    let size = (COLUMN, 90 + 300 * rows as u32);
     let title = format!(
-        "Twin vs real robot, healthy run {} (over all {} healthy runs: xyz RMSE {:.1} mm)",
+        "Twin vs real, run {} (RMSE of {} runs {:.1} mm)",
         ex.trajectory,
         f.runs.len(),
         f.xyz_rmse_mm
     );
-    let path = dir.join("fidelity.png");
-    render(&path, size, |root| {
-        let area = titled(root, &title)?;
-        two_columns(&area, &joints, &xyz, rows, x)
-    })
-    .map(Some)
-}
-
-/// Joint panels on the left, xyz panels on the right, `rows` rows each.
-pub(crate) fn two_columns(
-    area: &Area<'_>,
-    left: &[Panel],
-    right: &[Panel],
-    rows: usize,
-    x: std::ops::Range<f64>,
-) -> Drawn {
-    let (l, r) = area.split_horizontally(area.dim_in_pixel().0 / 2);
-    for (col, panels) in [(l, left), (r, right)] {
-        let cells = col.split_evenly((rows, 1));
-        for (i, (p, cell)) in panels.iter().zip(&cells).enumerate() {
-            let desc = (i + 1 == panels.len()).then_some("time (s)");
-            draw_panel(cell, p, x.clone(), desc)?;
-        }
-    }
-    Ok(())
+    let figure = TwoColumns {
+        title,
+        left: joints,
+        right: xyz,
+        rows,
+        x,
+    };
+    render(&dir.join("fidelity.png"), size, &figure).map(Some)
 }
 
 #[cfg(test)]

@@ -1,6 +1,9 @@
 //! Shared helpers of the plot tests.
 
+use std::collections::BTreeMap;
 use std::path::Path;
+
+use twinfault_experiments::results::{Metrics, TestSetMetrics};
 
 /// The eight bytes every PNG starts with.
 pub const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
@@ -47,5 +50,36 @@ pub fn keep_for_review(dir: &Path, name: &str) {
     std::fs::create_dir_all(&target).unwrap();
     for f in listing(dir) {
         std::fs::copy(dir.join(&f), target.join(&f)).unwrap();
+    }
+}
+
+/// Every file a figure `name.png` comes with: itself, its SVG and its PDF, sorted.
+pub fn with_siblings<S: AsRef<str>>(names: &[S]) -> Vec<String> {
+    let mut all: Vec<String> = names
+        .iter()
+        .flat_map(|n| {
+            let n = n.as_ref();
+            let stem = n.trim_end_matches(".png");
+            [n.to_string(), format!("{stem}.svg"), format!("{stem}.pdf")]
+        })
+        .collect();
+    all.sort();
+    all
+}
+
+/// `metrics.json` of experiment `name` with these test sets and nothing else.
+// Not every test file that shares this module draws results.
+#[allow(dead_code)]
+pub fn metrics_of(name: &str, test_sets: BTreeMap<String, TestSetMetrics>) -> Metrics {
+    Metrics {
+        experiment: name.into(),
+        test_sets,
+        surrogate: serde_json::json!({}),
+        twin: serde_json::json!({}),
+        calibration: serde_json::Value::Null,
+        stage_seconds: BTreeMap::new(),
+        stage_cached: BTreeMap::new(),
+        version: "test".into(),
+        provenance: Default::default(),
     }
 }
