@@ -87,7 +87,7 @@ enum Command {
         /// A dataset directory (manifest.json + trajectories.parquet).
         dir: PathBuf,
     },
-    /// Draw one PNG per label of a dataset (commands vs joint positions, and x/y/z).
+    /// Draw one figure per label of a dataset (commands vs joint positions, and x/y/z).
     PlotDataset {
         /// A dataset directory.
         dir: PathBuf,
