@@ -235,9 +235,12 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
     );
     let _ = writeln!(
         s,
-        "| bank | candidates | clip (nested CV: right on held folds) | within 1 SE of the best | best criterion | kept: joint factor | end-effector factor | trim | change-point drift | protocol | criterion ± SE | correct (out of fold) | healthy alarms |"
+        "| bank | candidates | clip (nested CV: right on held folds) | within 1 SE of the best | best criterion | kept: joint factor | end-effector factor | trim | change-point drift | onset | protocol | criterion ± SE | correct (out of fold) | healthy alarms |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
     let clips = metrics
         .calibration
         .get("margin_clip_selection_on_twin_calibration_split")
@@ -288,9 +291,10 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
             .get("change_point_drift")
             .and_then(|v| v.as_f64())
             .map_or("–".to_string(), |d| d.to_string());
+        let onset = kept.get("onset").and_then(|v| v.as_str()).unwrap_or("–");
         let _ = writeln!(
             s,
-            "| {bank} | {} | {clip} | {within} | {best:.3} | {} | {} | {} | {drift} | {} | {:.3} ± {:.3} | {}/{} | {}/{} |",
+            "| {bank} | {} | {clip} | {within} | {best:.4} | {} | {} | {} | {drift} | {onset} | {} | {:.4} ± {:.4} | {}/{} | {}/{} |",
             of.len(),
             f(kept, "q_scale"),
             f(kept, "q_xyz_scale"),
