@@ -272,11 +272,13 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         })
         .unwrap()
         .join("dataset");
-    // Either bank gives the labels the evaluation predicted on the same real runs.
+    // Each bank gives the labels the evaluation predicted on the same real runs.
     let predictions = std::fs::read_to_string(summary.results.join("predictions.csv")).unwrap();
+    // The default is the augmented bank when the models have one.
     for (choice, method) in [
         (BankChoice::Standard, "mekf_surrogate"),
         (BankChoice::Augmented, "mekf_surrogate_augmented"),
+        (BankChoice::Recommended, "mekf_surrogate_augmented"),
     ] {
         let (observers, rows) =
             twinfault_experiments::diagnose::diagnose(&summary.models, &cache_ds, choice).unwrap();

@@ -32,9 +32,12 @@ pub struct DiagnosisRow {
 /// Which of the trained surrogate banks diagnoses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BankChoice {
-    /// The paper's bank: stuck observers holding the motor from the onset estimate, the
-    /// nominal observer's windowed residual detecting (`bank.json` `standard`).
+    /// The most accurate bank of the committed results (README): the augmented bank when the
+    /// models have one, else the paper's.
     #[default]
+    Recommended,
+    /// The paper's bank: stuck observers holding the motor's last command from the onset
+    /// estimate (`bank.json` `standard`).
     Standard,
     /// The stuck observers estimate the stuck angle as a filter state; detection by their
     /// likelihood ratio against the nominal observer (`bank.json` `augmented`).
@@ -50,6 +53,7 @@ pub fn diagnose(
     let bank_file = models.join(BANK_FILE);
     let bank: BankModels = crate::results::read_json(&bank_file)?;
     let config = match choice {
+        BankChoice::Recommended => bank.augmented.as_ref().unwrap_or(&bank.standard),
         BankChoice::Standard => &bank.standard,
         BankChoice::Augmented => {
             bank.augmented

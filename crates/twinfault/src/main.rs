@@ -119,10 +119,11 @@ enum Command {
         /// Write the table to this CSV file instead of the terminal.
         #[arg(long)]
         out: Option<PathBuf>,
-        /// The bank: `standard` (the paper's: stuck observers from an onset estimate) or
-        /// `augmented` (stuck angle as a filter state, likelihood-ratio detection).
-        #[arg(long, value_enum, default_value_t = BankArg::Standard)]
-        bank: BankArg,
+        /// The bank: `augmented` (stuck angle as a filter state; the most accurate in the README's
+        /// results, the default when the models have it) or `standard` (the paper's: stuck
+        /// observers holding the last command from an onset estimate).
+        #[arg(long, value_enum)]
+        bank: Option<BankArg>,
     },
     /// Compare two results directories method by method on the same trajectories: counts, the
     /// difference and McNemar's exact test on the paired decisions.
@@ -274,8 +275,9 @@ fn real_main() -> Result<()> {
             bank,
         } => {
             let choice = match bank {
-                BankArg::Standard => BankChoice::Standard,
-                BankArg::Augmented => BankChoice::Augmented,
+                None => BankChoice::Recommended,
+                Some(BankArg::Standard) => BankChoice::Standard,
+                Some(BankArg::Augmented) => BankChoice::Augmented,
             };
             let (observers, rows) =
                 twinfault_experiments::diagnose::diagnose(&models, &dataset, choice)?;
