@@ -19,7 +19,7 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::render::{Area, Drawn, FAMILY, s};
+use crate::render::{Area, Backend, Drawn, FAMILY, s};
 
 /// Width of a one-column figure: 3.5 in at 300 dpi.
 pub(crate) const COLUMN: u32 = 1050;
@@ -39,13 +39,8 @@ pub(crate) fn font(size: u32) -> FontDesc<'static> {
     (FAMILY, size).into_font()
 }
 
-/// Text style anchored at `h`/`v`.
-pub(crate) fn text_style(size: u32, h: HPos, v: VPos) -> TextStyle<'static> {
-    font(size).color(&BLACK).pos(Pos::new(h, v))
-}
-
 /// Draws `text` at pixel `pos` of `area`, anchored at `h`/`v`.
-pub(crate) fn text<DB: DrawingBackend>(
+pub(crate) fn text<DB: Backend>(
     area: &Area<DB>,
     text: &str,
     pos: (i32, i32),
@@ -53,12 +48,31 @@ pub(crate) fn text<DB: DrawingBackend>(
     h: HPos,
     v: VPos,
 ) -> Drawn {
-    area.draw(&Text::new(text.to_string(), pos, text_style(size, h, v)))
+    ink_text(area, text, pos, size, Pos::new(h, v), BLACK)
+}
+
+/// Draws `text` in `colour` at pixel `pos` of `area`, anchored at `anchor`. A text anchored at
+/// `VPos::Center` has the middle of its digits and capitals on `pos`, in the PNG as in the SVG
+/// (plotters itself puts it a few pixels higher, by a different amount on each backend).
+pub(crate) fn ink_text<DB: Backend>(
+    area: &Area<DB>,
+    text: &str,
+    pos: (i32, i32),
+    size: u32,
+    anchor: Pos,
+    colour: RGBColor,
+) -> Drawn {
+    let (x, mut y) = pos;
+    if matches!(anchor.v_pos, VPos::Center) {
+        y += DB::centre_shift(size);
+    }
+    let style = font(size).color(&colour).pos(anchor);
+    area.draw(&Text::new(text.to_string(), (x, y), style))
         .map_err(s)
 }
 
 /// Draws `text` rotated by 270° (reading bottom to top) centred at pixel `pos`.
-pub(crate) fn vertical_text<DB: DrawingBackend>(
+pub(crate) fn vertical_text<DB: Backend>(
     area: &Area<DB>,
     text: &str,
     pos: (i32, i32),
@@ -73,7 +87,7 @@ pub(crate) fn vertical_text<DB: DrawingBackend>(
 }
 
 /// Draws `lines` as a title, centred one under the other, and returns the area below them.
-pub(crate) fn titled_lines<DB: DrawingBackend>(
+pub(crate) fn titled_lines<DB: Backend>(
     root: &Area<DB>,
     lines: &[String],
 ) -> Result<Area<DB>, String> {
@@ -262,7 +276,7 @@ pub(crate) enum Mark {
 
 /// Draws marker `shape` centred at pixel `at`, told apart where they overlap: 0 a filled
 /// circle, 1 an open triangle, 2 an open square, 3 a cross (cycling).
-pub(crate) fn marker<DB: DrawingBackend>(
+pub(crate) fn marker<DB: Backend>(
     area: &Area<DB>,
     at: (i32, i32),
     shape: usize,
@@ -324,7 +338,7 @@ pub(crate) fn legend_height(entries: &[(Mark, String)], width: u32) -> u32 {
 
 /// Draws a legend of `entries` from its top-left corner `at` on `area`, flowed into rows at most
 /// `width` px wide (give a small width for one entry per row).
-pub(crate) fn legend<DB: DrawingBackend>(
+pub(crate) fn legend<DB: Backend>(
     area: &Area<DB>,
     at: (i32, i32),
     width: u32,
@@ -379,7 +393,7 @@ impl TopLegend {
 }
 
 /// Draws `title` and then `legend` at the top of `root`; returns the area below them.
-pub(crate) fn title_and_legend<DB: DrawingBackend>(
+pub(crate) fn title_and_legend<DB: Backend>(
     root: &Area<DB>,
     title: &str,
     top: &TopLegend,

@@ -14,6 +14,44 @@ use crate::error::PlotError;
 /// DejaVu Sans, see `assets/LICENSE-DejaVu.txt`.
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
+/// Units per em of the embedded font (its `head` table).
+const UNITS_PER_EM: f64 = 2048.0;
+/// Ascent minus descent of the embedded font (`hhea`: 1901 + 483 units): plotters' bitmap text
+/// (`ab_glyph`) scales this height, not the em, to the font size.
+const LINE_UNITS: f64 = 2384.0;
+/// Height of the embedded font's capitals and digits (units).
+const CAP_UNITS: f64 = 1493.0;
+
+/// A plotters backend the figures are drawn on. Plotters puts the baseline of a text anchored
+/// at `VPos::Center` at a different height on each backend, and neither puts the middle of the
+/// digits on the anchor: the PNG's about 0.2 × size above it, the SVG's about 0.1 × size.
+pub(crate) trait Backend: DrawingBackend {
+    /// Pixels to move a `VPos::Center` text of plotters font size `size` down so that the middle
+    /// of its capitals and digits lies on the anchor.
+    fn centre_shift(size: u32) -> i32;
+}
+
+impl Backend for BitMapBackend<'_> {
+    fn centre_shift(size: u32) -> i32 {
+        // The anchor moves up by half of the layout height (size / 1.24, truncated, halved as an
+        // integer) and the baseline is drawn size / 2 below the moved anchor (plotters'
+        // `ab_glyph` font), where glyphs are `size / LINE_UNITS` px per unit.
+        let s = f64::from(size);
+        let half_layout = f64::from((s / 1.24) as i32 / 2);
+        let baseline = s / 2.0 - half_layout;
+        (CAP_UNITS / LINE_UNITS * s / 2.0 - baseline).round() as i32
+    }
+}
+
+impl Backend for SVGBackend<'_> {
+    fn centre_shift(size: u32) -> i32 {
+        // `font-size` is size / 1.24 and the baseline `dy="0.5ex"` below the anchor, an ex being
+        // half an em in usvg, which draws the PDF.
+        let em = f64::from(size) / 1.24;
+        ((CAP_UNITS / UNITS_PER_EM / 2.0 - 0.25) * em).round() as i32
+    }
+}
+
 /// The drawing area of a figure on any plotters backend.
 pub(crate) type Area<DB> = DrawingArea<DB, Shift>;
 
@@ -31,7 +69,7 @@ pub(crate) const DPI: f32 = 300.0;
 /// output format, so it must not consume anything.
 pub(crate) trait Figure {
     /// Draws the figure on `root`, already filled white.
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn;
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn;
 }
 
 /// Registers the embedded font once; plotters' `ab_glyph` text panics without a registered font.
@@ -55,7 +93,7 @@ fn font_database() -> Arc<usvg::fontdb::Database> {
     .clone()
 }
 
-fn draw_on<DB: DrawingBackend>(root: Area<DB>, figure: &impl Figure) -> Drawn {
+fn draw_on<DB: Backend>(root: Area<DB>, figure: &impl Figure) -> Drawn {
     root.fill(&WHITE).map_err(s)?;
     figure.draw(&root)?;
     root.present().map_err(s)
@@ -177,4 +215,82 @@ pub(crate) fn render(
 /// Maps any displayable plotters error to text.
 pub(crate) fn s<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use plotters::style::text_anchor::{HPos, Pos, VPos};
+
+    use super::*;
+    use crate::draw::{LABEL, ink_text};
+
+    const SIZE: (u32, u32) = (200, 100);
+    const ANCHOR: (i32, i32) = (100, 50);
+
+    /// "80" anchored at its centre on [`ANCHOR`].
+    struct Digits;
+
+    impl Figure for Digits {
+        fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
+            let centre = Pos::new(HPos::Center, VPos::Center);
+            ink_text(root, "80", ANCHOR, LABEL, centre, BLACK)
+        }
+    }
+
+    /// Middle row of the ink in the PNG of [`Digits`].
+    fn png_middle() -> f64 {
+        let (w, h) = SIZE;
+        let mut buf = vec![0u8; (w * h * 3) as usize];
+        draw_on(
+            BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area(),
+            &Digits,
+        )
+        .unwrap();
+        let inked: Vec<u32> = (0..h)
+            .filter(|y| (0..w).any(|x| buf[((y * w + x) * 3) as usize] < 128))
+            .collect();
+        let (top, bottom) = (inked[0], inked[inked.len() - 1]);
+        // Rows run from `top` to `bottom` inclusive: the ink's middle is half a pixel lower.
+        f64::from(top + bottom + 1) / 2.0
+    }
+
+    /// Middle of the outlines of [`Digits`]' SVG as the PDF conversion lays it out.
+    fn svg_middle() -> f64 {
+        let mut svg = String::new();
+        draw_on(
+            SVGBackend::with_string(&mut svg, SIZE).into_drawing_area(),
+            &Digits,
+        )
+        .unwrap();
+        let options = usvg::Options {
+            fontdb: font_database(),
+            ..usvg::Options::default()
+        };
+        let tree = usvg::Tree::from_str(&svg, &options).unwrap();
+        let text = tree
+            .root()
+            .children()
+            .iter()
+            .find_map(|n| match n {
+                usvg::Node::Text(t) => Some(t.flattened().abs_bounding_box()),
+                _ => None,
+            })
+            .expect("the SVG has a text");
+        f64::from(text.top() + text.bottom()) / 2.0
+    }
+
+    #[test]
+    fn centred_digits_sit_on_their_anchor_in_png_and_svg() {
+        ensure_font().unwrap();
+        let y = f64::from(ANCHOR.1);
+        let (png, svg) = (png_middle(), svg_middle());
+        assert!(
+            (png - y).abs() <= 1.0,
+            "PNG digits centred at {png}, not {y}"
+        );
+        assert!(
+            (svg - y).abs() <= 1.0,
+            "SVG digits centred at {svg}, not {y}"
+        );
+    }
 }

@@ -9,7 +9,7 @@ use plotters::prelude::*;
 use crate::draw::{
     CAPTION, DESC, LABEL, finite_bounds, finite_runs, font, padded, plottable, titled_lines,
 };
-use crate::render::{Area, Drawn, Figure, s};
+use crate::render::{Area, Backend, Drawn, Figure, s};
 
 /// One curve of a panel.
 pub(crate) struct Line {
@@ -98,7 +98,7 @@ pub(crate) fn time_range<'a>(panels: impl IntoIterator<Item = &'a Panel>) -> Opt
 }
 
 /// Draws `panel` into `area` over time range `x`; `x_desc` labels the time axis (bottom panels).
-pub(crate) fn draw_panel<DB: DrawingBackend>(
+pub(crate) fn draw_panel<DB: Backend>(
     area: &Area<DB>,
     panel: &Panel,
     x: Range<f64>,
@@ -209,11 +209,7 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
 }
 
 /// Draws `panels` stacked top to bottom in `area`, the time axis labelled on the last one.
-pub(crate) fn draw_stack<DB: DrawingBackend>(
-    area: &Area<DB>,
-    panels: &[Panel],
-    x: Range<f64>,
-) -> Drawn {
+pub(crate) fn draw_stack<DB: Backend>(area: &Area<DB>, panels: &[Panel], x: Range<f64>) -> Drawn {
     if panels.is_empty() {
         return Ok(());
     }
@@ -259,7 +255,7 @@ pub(crate) struct Stack {
 }
 
 impl Figure for Stack {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let area = titled_lines(root, &self.title)?;
         draw_stack(&area, &self.panels, self.x.clone())
     }
@@ -281,7 +277,7 @@ pub(crate) struct TwoColumns {
 }
 
 impl Figure for TwoColumns {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let area = titled_lines(root, std::slice::from_ref(&self.title))?;
         let (l, r) = area.split_horizontally(area.dim_in_pixel().0 / 2);
         for (col, panels) in [(l, &self.left), (r, &self.right)] {

@@ -5,15 +5,16 @@ use std::path::{Path, PathBuf};
 
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
-use plotters::style::text_anchor::{HPos, VPos};
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use twinfault_experiments::results::{MethodMetrics, Metrics};
 
 use crate::draw::{
-    COLUMN, DESC, LABEL, Mark, STROKE, TopLegend, font, text, text_width, title_and_legend,
+    COLUMN, DESC, LABEL, Mark, STROKE, TopLegend, font, ink_text, text, text_width,
+    title_and_legend,
 };
 use crate::error::PlotError;
 use crate::names::{method_colour, method_name, method_order, set_name};
-use crate::render::{Area, Drawn, Figure, render, s};
+use crate::render::{Area, Backend, Drawn, Figure, render, s};
 
 /// The paper's accuracies on the real runs: the filter bank and the LSTM classifier.
 const PAPER: [(f64, &str); 2] = [(94.0, "bank"), (61.0, "LSTM")];
@@ -150,7 +151,7 @@ pub(crate) fn accuracy(dir: &Path, metrics: &Metrics) -> Result<Option<PathBuf>,
 const GREY: RGBColor = RGBColor(90, 90, 90);
 
 impl Figure for Accuracy {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let plot_area = title_and_legend(root, "Accuracy per test set", &self.legend)?;
         let name_w = self
             .blocks
@@ -212,14 +213,9 @@ impl Figure for Accuracy {
                 let (room, _) = chart.backend_coord(&(room_end, bar.y));
                 let width = text_width(&label, LABEL) as i32;
                 if x0 + 10 + width + 10 <= room {
-                    root.draw(&Text::new(
-                        label,
-                        (x0 + 10, py),
-                        font(LABEL).color(&ink_on(bar.colour)).pos(
-                            plotters::style::text_anchor::Pos::new(HPos::Left, VPos::Center),
-                        ),
-                    ))
-                    .map_err(s)?;
+                    let anchor = Pos::new(HPos::Left, VPos::Center);
+                    let ink = ink_on(bar.colour);
+                    ink_text(root, &label, (x0 + 10, py), LABEL, anchor, ink)?;
                 } else {
                     let end = bar
                         .interval

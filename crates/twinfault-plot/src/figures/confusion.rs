@@ -3,15 +3,15 @@
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
-use plotters::style::text_anchor::{HPos, VPos};
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use twinfault_experiments::results::MethodMetrics;
 
 use crate::draw::{
-    COLUMN, DESC, LABEL, TITLE, font, text, text_width, titled_lines, vertical_text,
+    COLUMN, DESC, LABEL, TITLE, ink_text, text, text_width, titled_lines, vertical_text,
 };
 use crate::error::PlotError;
 use crate::names::{file_part, method_name, set_name, short_label};
-use crate::render::{Area, Drawn, Figure, render, s};
+use crate::render::{Area, Backend, Drawn, Figure, render, s};
 
 /// Size of a confusion-matrix figure.
 pub(crate) const SIZE: (u32, u32) = (COLUMN, 1050);
@@ -84,7 +84,7 @@ struct Confusion {
 }
 
 impl Figure for Confusion {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let k = self.names.len();
         let area = titled_lines(root, &self.title)?;
         let (w, h) = area.dim_in_pixel();
@@ -129,17 +129,8 @@ impl Figure for Confusion {
                     .map_err(s)?;
                 let colour = if share > 0.55 { WHITE } else { BLACK };
                 let centre = chart.backend_coord(&(x + 0.5, y + 0.5));
-                root.draw(&Text::new(
-                    c.to_string(),
-                    centre,
-                    font(count_size)
-                        .color(&colour)
-                        .pos(plotters::style::text_anchor::Pos::new(
-                            HPos::Center,
-                            VPos::Center,
-                        )),
-                ))
-                .map_err(s)?;
+                let anchor = Pos::new(HPos::Center, VPos::Center);
+                ink_text(root, &c.to_string(), centre, count_size, anchor, colour)?;
             }
         }
         // Grid and frame.

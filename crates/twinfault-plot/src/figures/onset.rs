@@ -10,7 +10,7 @@ use twinfault_experiments::results::Metrics;
 use crate::draw::{COLUMN, DESC, LABEL, font, text, text_width, titled_lines};
 use crate::error::PlotError;
 use crate::names::{method_colour, method_name, method_order, set_name};
-use crate::render::{Area, Drawn, Figure, render, s};
+use crate::render::{Area, Backend, Drawn, Figure, render, s};
 
 /// Width of the figure, two columns (7 in at 300 dpi: its row labels need the room); its
 /// height grows with the rows.
@@ -84,7 +84,7 @@ struct Onset {
 }
 
 impl Figure for Onset {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let (rows, top, label_w, n) = (&self.rows, self.top, self.label_w, self.rows.len());
         let area = titled_lines(
             root,

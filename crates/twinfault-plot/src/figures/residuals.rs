@@ -14,7 +14,7 @@ use crate::draw::{
 };
 use crate::error::PlotError;
 use crate::names::{method_name, set_name, short_label};
-use crate::render::{Area, Drawn, Figure, render, s};
+use crate::render::{Area, Backend, Drawn, Figure, render, s};
 
 /// Width of the residual figure.
 pub(crate) const WIDTH: u32 = COLUMN;
@@ -140,7 +140,7 @@ struct Residuals {
 }
 
 impl Figure for Residuals {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let title = format!(
             "Residual RMSE per observer, {}",
             method_name(method::MEKF_SURROGATE)
@@ -154,7 +154,7 @@ impl Figure for Residuals {
     }
 }
 
-fn draw_set<DB: DrawingBackend>(root: &Area<DB>, area: &Area<DB>, r: &SetResiduals) -> Drawn {
+fn draw_set<DB: Backend>(root: &Area<DB>, area: &Area<DB>, r: &SetResiduals) -> Drawn {
     let Some(y) = decades(r.values.iter().flatten().flatten().copied()) else {
         return Ok(());
     };

@@ -14,7 +14,7 @@ use crate::draw::{
 };
 use crate::error::PlotError;
 use crate::names::{method_colour, method_name, method_order, set_name};
-use crate::render::{Area, Drawn, Figure, render, s};
+use crate::render::{Area, Backend, Drawn, Figure, render, s};
 
 /// Height of the plot itself (px), under the title and legend.
 const PLOT_HEIGHT: u32 = 700;
@@ -108,7 +108,7 @@ pub(crate) fn sweep(dir: &Path, points: &[SweepPoint]) -> Result<Option<PathBuf>
 }
 
 impl Figure for Sweep {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let plot_area =
             title_and_legend(root, "Accuracy vs xyz noise, 95 % intervals", &self.legend)?;
         let mut chart = ChartBuilder::on(&plot_area)

@@ -14,7 +14,7 @@ use crate::draw::{
 };
 use crate::error::PlotError;
 use crate::names::{TWIN_GENERATION, method_colour, method_name, method_order, set_name};
-use crate::render::{Area, Drawn, Figure, render, s};
+use crate::render::{Area, Backend, Drawn, Figure, render, s};
 
 /// The Simulink twin's published cost per trajectory: 8 h (in s) for 3600 trajectories.
 pub(crate) const SIMULINK_SECONDS: f64 = 8.0 * 3600.0 / 3600.0;
@@ -131,7 +131,7 @@ pub(crate) fn timing(dir: &Path, timing: &[Timing]) -> Result<Option<PathBuf>, P
 }
 
 impl Figure for TimingFigure {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let plot_area = title_and_legend(root, "Wall time per trajectory, one core", &self.legend)?;
         let n = self.rows.len();
         let label_w = self
