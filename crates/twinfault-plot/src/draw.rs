@@ -188,6 +188,78 @@ pub(crate) fn log_ticks(range: &Range<f64>) -> Vec<f64> {
     ticks
 }
 
+/// Evenly spaced ticks of a linear axis, and the decimals their labels need.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Ticks {
+    /// Tick positions, ascending.
+    pub values: Vec<f64>,
+    /// Decimals of every label: as many as the step needs (`2`, `2.5`, `0.25`).
+    pub decimals: usize,
+}
+
+impl Ticks {
+    /// The finest ticks over `range` that are a step of 1, 2 or 5 × 10^k apart, at most `max`
+    /// of them, and (with more than one) at least `room(label)` px apart for each label on an
+    /// axis `length` px long.
+    pub(crate) fn fit(
+        range: &Range<f64>,
+        length: u32,
+        max: usize,
+        room: impl Fn(&str) -> u32,
+    ) -> Self {
+        let span = range.end - range.start;
+        if !(plottable(range.start) && plottable(range.end) && span > 0.0) {
+            return Self {
+                values: Vec::new(),
+                decimals: 0,
+            };
+        }
+        // From one step as wide as the whole span down to finer ones, until one does not fit.
+        let top = span.log10().ceil() as i32;
+        let mut best = Self::with_step(range, 10f64.powi(top), 0.max(-top) as usize);
+        'finer: for e in (top - 20..top).rev() {
+            for m in [5.0, 2.0, 1.0] {
+                let step = m * 10f64.powi(e);
+                let candidate = Self::with_step(range, step, 0.max(-e) as usize);
+                let apart = f64::from(length) * step / span;
+                let fits = candidate.values.len() <= max
+                    && candidate
+                        .values
+                        .iter()
+                        .all(|v| f64::from(room(&candidate.label(*v))) <= apart);
+                if !fits {
+                    break 'finer;
+                }
+                best = candidate;
+            }
+        }
+        best
+    }
+
+    /// Every multiple of `step` in `range`.
+    fn with_step(range: &Range<f64>, step: f64, decimals: usize) -> Self {
+        let first = (range.start / step - 1e-9).ceil() as i64;
+        let last = (range.end / step + 1e-9).floor() as i64;
+        let values = (first..=last).map(|i| i as f64 * step).collect();
+        Self { values, decimals }
+    }
+
+    /// The label of tick `v`.
+    pub(crate) fn label(&self, v: f64) -> String {
+        let text = format!("{v:.*}", self.decimals);
+        // No "-0" for a zero that came out of the multiplication as a negative zero.
+        if text
+            .trim_start_matches('-')
+            .chars()
+            .all(|c| c == '0' || c == '.')
+        {
+            text.trim_start_matches('-').to_string()
+        } else {
+            text
+        }
+    }
+}
+
 /// Tick label of a log axis: `0.001`, `0.2`, `50`, `2e-5`, `1e6`.
 pub(crate) fn log_tick(v: &f64) -> String {
     if !v.is_finite() || *v <= 0.0 {
@@ -436,6 +508,29 @@ mod tests {
         ];
         let runs = finite_runs(&p);
         assert_eq!(runs, vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]);
+    }
+
+    #[test]
+    fn linear_ticks_take_the_finest_step_that_fits() {
+        let wide = |_: &str| 0;
+        // 0..10 with at most 6 ticks: a step of 2, labels without decimals.
+        let t = Ticks::fit(&(0.0..9.98), 800, 6, wide);
+        assert_eq!(t.values, vec![0.0, 2.0, 4.0, 6.0, 8.0]);
+        assert_eq!(t.label(4.0), "4");
+        // Labels 100 px wide on a 300 px axis: 10 / 2 = 5 steps of 60 px do not fit, 2 of
+        // 150 px do.
+        let t = Ticks::fit(&(0.0..10.0), 300, 6, |_| 100);
+        assert_eq!(t.values, vec![0.0, 5.0, 10.0]);
+        let t = Ticks::fit(&(-0.3..0.45), 800, 4, wide);
+        assert_eq!(t.values.len(), 4);
+        assert_eq!(
+            t.values.iter().map(|v| t.label(*v)).collect::<Vec<_>>(),
+            ["-0.2", "0.0", "0.2", "0.4"]
+        );
+        assert_eq!(
+            Ticks::fit(&(5.0..5.0), 800, 4, wide).values,
+            Vec::<f64>::new()
+        );
     }
 
     #[test]

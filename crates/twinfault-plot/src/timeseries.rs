@@ -7,7 +7,8 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use crate::draw::{
-    CAPTION, DESC, LABEL, finite_bounds, finite_runs, font, padded, plottable, titled_lines,
+    CAPTION, DESC, LABEL, Ticks, finite_bounds, finite_runs, font, padded, plottable, text_size,
+    text_width, titled_lines,
 };
 use crate::render::{Area, Backend, Drawn, Figure, s};
 
@@ -112,34 +113,46 @@ pub(crate) fn draw_panel<DB: Backend>(
                 .map(|(_, y)| *y)
         })))
     });
+    let x_area = if x_desc.is_some() {
+        DESC + LABEL + 30
+    } else {
+        LABEL + 16
+    };
+    let y_area = DESC + LABEL * 3;
+    // The ticks get the room the plot will have: the area less margins, label areas and caption.
+    let (w, h) = area.dim_in_pixel();
+    let caption = panel
+        .caption
+        .as_ref()
+        .map_or(0, |c| text_size(c, CAPTION).1 + 10);
+    let plot_w = w.saturating_sub(8 + 30 + y_area);
+    let plot_h = h.saturating_sub(8 + 8 + x_area + caption);
+    let x_ticks = Ticks::fit(&x, plot_w, 6, |l| text_width(l, LABEL) + LABEL);
+    let y_ticks = Ticks::fit(&y, plot_h, 4, |_| LABEL);
     let mut builder = ChartBuilder::on(area);
     builder
         .margin(8)
         .margin_right(30)
-        .x_label_area_size(if x_desc.is_some() {
-            DESC + LABEL + 30
-        } else {
-            LABEL + 16
-        })
-        .y_label_area_size(DESC + LABEL * 3);
+        .x_label_area_size(x_area)
+        .y_label_area_size(y_area);
     if let Some(c) = &panel.caption {
         builder.caption(c, font(CAPTION));
     }
     let mut chart = builder
         .build_cartesian_2d(x.clone(), y.clone())
         .map_err(s)?;
-    let y_span = y.end - y.start;
-    let x_span = x.end - x.start;
-    let y_fmt = move |v: &f64| tick_label(*v, y_span);
-    let x_fmt = move |v: &f64| tick_label(*v, x_span);
+    let y_fmt = |v: &f64| y_ticks.label(*v);
+    let x_fmt = |v: &f64| x_ticks.label(*v);
     let mut mesh = chart.configure_mesh();
     mesh.y_desc(panel.y_desc.as_str())
         .y_label_formatter(&y_fmt)
         .x_label_formatter(&x_fmt)
         .label_style(font(LABEL))
         .axis_desc_style(font(DESC))
-        .x_labels(6)
-        .y_labels(4)
+        // Plotters picks the finest step of 1, 2 or 5 × 10^k with at most this many ticks:
+        // the step of `Ticks`, which is the finest that also leaves room for the labels.
+        .x_labels(x_ticks.values.len())
+        .y_labels(y_ticks.values.len())
         .light_line_style(WHITE);
     if let Some(d) = x_desc {
         mesh.x_desc(d);
@@ -231,17 +244,6 @@ pub(crate) fn draw_stack<DB: Backend>(area: &Area<DB>, panels: &[Panel], x: Rang
         rest = below;
     }
     Ok(())
-}
-
-/// Tick labels with as many decimals as a range of `span` needs: `50`, `2.5`, `0.25`.
-fn tick_label(v: f64, span: f64) -> String {
-    if span >= 20.0 {
-        format!("{v:.0}")
-    } else if span >= 2.0 {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.2}")
-    }
 }
 
 /// A titled stack of panels over a common time axis (observer, free-run figures).

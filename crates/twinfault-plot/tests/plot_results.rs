@@ -1,6 +1,6 @@
 //! `plot_results` on a small synthetic results folder written with the experiments crate's own
 //! writers: every figure appears as a PNG of the documented size with its SVG and PDF beside
-//! it, and nothing else is left in `figures/`.
+//! it, and nothing else is left in `figures/`; time-axis tick labels leave room between them.
 
 mod common;
 
@@ -431,4 +431,57 @@ fn non_finite_and_empty_values_do_not_panic() {
         png_size(&root.path().join(files::FIGURES).join(n));
     }
     assert_eq!(names.len(), 12, "{names:?}");
+}
+
+/// (x, y, text) of every text in the SVG figure `name` anchored like plotters' x-axis tick
+/// labels (centred, hanging from their anchor) that is a number.
+fn x_tick_labels(dir: &Path, name: &str) -> Vec<(f64, f64, String)> {
+    let text = std::fs::read_to_string(dir.join(name)).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap();
+    doc.descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter(|n| n.attribute("text-anchor") == Some("middle"))
+        .filter(|n| n.attribute("dy") == Some("0.76em"))
+        .filter_map(|n| {
+            let label = n.text()?.trim().to_string();
+            label.parse::<f64>().ok()?;
+            let x = n.attribute("x")?.parse().ok()?;
+            let y = n.attribute("y")?.parse().ok()?;
+            Some((x, y, label))
+        })
+        .collect()
+}
+
+#[test]
+fn time_tick_labels_of_half_width_panels_leave_room() {
+    let root = tempfile::tempdir().unwrap();
+    write_results(root.path());
+    plot_results(root.path()).unwrap();
+    let dir = root.path().join(files::FIGURES);
+    keep_for_review(&dir, "layout");
+    let ticks = x_tick_labels(&dir, "fidelity.svg");
+    // One row of tick labels per panel: 4 joints, x, y and z.
+    let mut rows: BTreeMap<(i64, bool), Vec<(f64, String)>> = BTreeMap::new();
+    for (x, y, label) in ticks {
+        rows.entry((y as i64, x > 525.0))
+            .or_default()
+            .push((x, label));
+    }
+    assert_eq!(rows.len(), 7, "{rows:?}");
+    // DejaVu's digits are 0.64 em wide, the font 37 / 1.24 px; half an em between labels.
+    let em = 37.0 / 1.24;
+    let width = |l: &str| l.chars().count() as f64 * 0.64 * em;
+    for row in rows.values_mut() {
+        assert!(row.len() >= 2, "{row:?}");
+        row.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for pair in row.windows(2) {
+            let ((xa, a), (xb, b)) = (&pair[0], &pair[1]);
+            let needed = (width(a) + width(b)) / 2.0 + em / 2.0;
+            assert!(
+                xb - xa >= needed,
+                "{a} and {b} {} px apart: {row:?}",
+                xb - xa
+            );
+        }
+    }
 }
