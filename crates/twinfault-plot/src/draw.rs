@@ -471,10 +471,17 @@ pub(crate) fn title_and_legend<DB: Backend>(
     top: &TopLegend,
 ) -> Result<Area<DB>, String> {
     let area = titled_lines(root, &[title.to_string()])?;
+    top_legend(&area, top)
+}
+
+/// Draws `top` across the top of `area`; returns the area below it.
+pub(crate) fn top_legend<DB: Backend>(
+    area: &Area<DB>,
+    top: &TopLegend,
+) -> Result<Area<DB>, String> {
     let (w, _) = area.dim_in_pixel();
     let (legend_area, below) = area.split_vertically(top.height);
-    let (lx, ly) = legend_area.get_base_pixel();
-    legend(root, (lx + 20, ly + 10), w - 40, &top.entries)?;
+    legend(&legend_area, (20, 10), w - 40, &top.entries)?;
     Ok(below)
 }
 

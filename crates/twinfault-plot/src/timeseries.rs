@@ -7,8 +7,8 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use crate::draw::{
-    CAPTION, DESC, LABEL, Ticks, finite_bounds, finite_runs, font, padded, plottable, text_size,
-    text_width, titled_lines,
+    CAPTION, DESC, LABEL, Mark, Ticks, TopLegend, finite_bounds, finite_runs, font, padded,
+    plottable, text_size, text_width, titled_lines, top_legend,
 };
 use crate::render::{Area, Backend, Drawn, Figure, s};
 
@@ -61,7 +61,7 @@ pub(crate) struct Panel {
     pub lines: Vec<Line>,
     /// Vertical markers (time, legend label), e.g. a fault onset.
     pub markers: Vec<(f64, String)>,
-    /// Whether to draw the legend in this panel.
+    /// Whether to draw the legend in this panel (inside the plot, top right).
     pub legend: bool,
     /// A fixed y range (shared by panels that are compared); the data's, padded, without.
     pub y_range: Option<Range<f64>>,
@@ -79,7 +79,23 @@ impl Panel {
             y_range: None,
         }
     }
+
+    /// Legend entries of the labelled curves, then of the first marker.
+    pub fn legend_entries(&self) -> Vec<(Mark, String)> {
+        let lines = self.lines.iter().filter_map(|l| {
+            let label = l.label.clone()?;
+            Some((Mark::Line(l.colour, l.dashed), label))
+        });
+        let marker = self
+            .markers
+            .first()
+            .map(|(_, label)| (Mark::Line(MARKER, true), label.clone()));
+        lines.chain(marker).collect()
+    }
 }
+
+/// Colour of the vertical markers.
+const MARKER: RGBColor = RED;
 
 /// The common time axis of a set of panels (`None` when no curve has a finite point).
 pub(crate) fn time_range<'a>(panels: impl IntoIterator<Item = &'a Panel>) -> Option<Range<f64>> {
@@ -192,7 +208,7 @@ pub(crate) fn draw_panel<DB: Backend>(
         if !plottable(*t) || !x.contains(t) {
             continue;
         }
-        let style = RED.stroke_width(3);
+        let style = MARKER.stroke_width(3);
         let anno = chart
             .draw_series(std::iter::once(DashedPathElement::new(
                 vec![(*t, y.start), (*t, y.end)],
@@ -250,6 +266,8 @@ pub(crate) fn draw_stack<DB: Backend>(area: &Area<DB>, panels: &[Panel], x: Rang
 pub(crate) struct Stack {
     /// Figure title, one or more lines.
     pub title: Vec<String>,
+    /// A legend under the title, clear of the curves (none: each panel's own, if any).
+    pub legend: Option<TopLegend>,
     /// Panels, top to bottom.
     pub panels: Vec<Panel>,
     /// Time range.
@@ -258,7 +276,10 @@ pub(crate) struct Stack {
 
 impl Figure for Stack {
     fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
-        let area = titled_lines(root, &self.title)?;
+        let mut area = titled_lines(root, &self.title)?;
+        if let Some(top) = &self.legend {
+            area = top_legend(&area, top)?;
+        }
         draw_stack(&area, &self.panels, self.x.clone())
     }
 }

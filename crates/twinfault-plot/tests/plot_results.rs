@@ -1,6 +1,7 @@
 //! `plot_results` on a small synthetic results folder written with the experiments crate's own
 //! writers: every figure appears as a PNG of the documented size with its SVG and PDF beside
-//! it, and nothing else is left in `figures/`; time-axis tick labels leave room between them.
+//! it, and nothing else is left in `figures/`; time-axis tick labels leave room between them,
+//! and the detection figure's legend lies clear of its plot.
 
 mod common;
 
@@ -245,11 +246,7 @@ fn expected() -> Vec<(String, u32, Option<u32>)> {
             1050,
             Some(890),
         ),
-        (
-            "detection_real_2024_10_03_3.png".to_string(),
-            1050,
-            Some(800),
-        ),
+        ("detection_real_2024_10_03_3.png".to_string(), 1050, None),
         ("accuracy.png".to_string(), 1050, None),
         ("timing.png".to_string(), 1050, None),
         ("residuals.png".to_string(), 1050, None),
@@ -483,5 +480,58 @@ fn time_tick_labels_of_half_width_panels_leave_room() {
                 xb - xa
             );
         }
+    }
+}
+
+/// The (left, top, right, bottom) pixel box that the grid lines of an SVG figure span.
+fn plot_box(doc: &roxmltree::Document) -> (f64, f64, f64, f64) {
+    let mut b = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for n in doc.descendants().filter(|n| n.has_tag_name("line")) {
+        let at = |a: &str| n.attribute(a).unwrap().parse::<f64>().unwrap();
+        let (x1, y1, x2, y2) = (at("x1"), at("y1"), at("x2"), at("y2"));
+        b = (
+            b.0.min(x1.min(x2)),
+            b.1.min(y1.min(y2)),
+            b.2.max(x1.max(x2)),
+            b.3.max(y1.max(y2)),
+        );
+    }
+    b
+}
+
+#[test]
+fn detection_legend_lies_outside_the_plot() {
+    let root = tempfile::tempdir().unwrap();
+    write_results(root.path());
+    plot_results(root.path()).unwrap();
+    let dir = root.path().join(files::FIGURES);
+    let svg = std::fs::read_to_string(dir.join("detection_real_2024_10_03_3.svg")).unwrap();
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let (left, top, right, bottom) = plot_box(&doc);
+    assert!(
+        bottom - top > 400.0 && right - left > 700.0,
+        "{:?}",
+        plot_box(&doc)
+    );
+    let entries = [
+        "m1 stuck",
+        "m2 stuck",
+        "alarm level 20.0",
+        "alarm at 1.51 s, onset estimate 0.52 s",
+        "true onset 0.50 s",
+    ];
+    // Legend labels are 37 / 1.24 px high and centred on their anchor.
+    let half = 37.0 / 1.24 / 2.0;
+    for entry in entries {
+        let texts: Vec<_> = doc
+            .descendants()
+            .filter(|n| n.has_tag_name("text") && n.text().map(str::trim) == Some(entry))
+            .collect();
+        assert_eq!(texts.len(), 1, "{entry}");
+        let y: f64 = texts[0].attribute("y").unwrap().parse().unwrap();
+        assert!(
+            y + half < top || y - half > bottom,
+            "{entry} at y = {y} inside the plot's {top}..{bottom}"
+        );
     }
 }

@@ -7,7 +7,7 @@ use plotters::prelude::*;
 use twinfault_experiments::fidelity::Fidelity;
 use twinfault_experiments::results::{DetectionTrace, FreeRunTrace, ObserverTrace};
 
-use crate::draw::{COLUMN, STROKE, colour};
+use crate::draw::{COLUMN, STROKE, TopLegend, colour};
 use crate::error::PlotError;
 use crate::names::{file_part, method_name, set_name, short_label};
 use crate::render::render;
@@ -18,8 +18,8 @@ const AXES: [&str; 3] = ["x", "y", "z"];
 /// Size of the three-panel x/y/z figures.
 pub(crate) const XYZ_SIZE: (u32, u32) = (COLUMN, 1100);
 
-/// Size of the detection figure.
-pub(crate) const DETECTION_SIZE: (u32, u32) = (COLUMN, 800);
+/// Height of the detection figure without its legend (px).
+pub(crate) const DETECTION_HEIGHT: u32 = 800;
 
 /// Height of one observer's residual panel (px).
 pub(crate) const OBSERVER_PANEL: u32 = 250;
@@ -100,7 +100,13 @@ pub(crate) fn observers(dir: &Path, tr: &ObserverTrace) -> Result<Option<PathBuf
     );
     let size = (COLUMN, 140 + OBSERVER_PANEL * panels.len() as u32);
     let title = vec![format!("Residuals, {run}"), labels];
-    render(&path, size, &Stack { title, panels, x }).map(Some)
+    let figure = Stack {
+        title,
+        legend: None,
+        panels,
+        x,
+    };
+    render(&path, size, &figure).map(Some)
 }
 
 /// `detection_<set>_<trajectory>.png`: a bank's likelihood-ratio CUSUM of each fault observer
@@ -151,10 +157,12 @@ pub(crate) fn detection(dir: &Path, tr: &DetectionTrace) -> Result<Option<PathBu
             [0.0, tr.threshold],
         ));
     }
-    panel.legend = true;
     if let Some(t0) = tr.true_onset_s {
         panel.markers.push((t0, format!("true onset {t0:.2} s")));
     }
+    // Inside the plot, up to seven entries would cover the curves: they go above it.
+    let legend = TopLegend::new(panel.legend_entries());
+    let size = (COLUMN, DETECTION_HEIGHT + legend.height);
     let (path, run, labels) = run_figure(
         dir,
         "detection",
@@ -165,10 +173,11 @@ pub(crate) fn detection(dir: &Path, tr: &DetectionTrace) -> Result<Option<PathBu
     let title = vec![format!("{}, {run}", method_name(&tr.method)), labels];
     let figure = Stack {
         title,
+        legend: Some(legend),
         panels: vec![panel],
         x,
     };
-    render(&path, DETECTION_SIZE, &figure).map(Some)
+    render(&path, size, &figure).map(Some)
 }
 
 /// `surrogate_free_run_<source>.png`: truth vs the surrogate running on its own predictions.
@@ -225,7 +234,13 @@ pub(crate) fn free_run(
         tr.source, tr.trajectory
     );
     let title = vec![title];
-    render(&dir.join(name), XYZ_SIZE, &Stack { title, panels, x }).map(Some)
+    let figure = Stack {
+        title,
+        legend: None,
+        panels,
+        x,
+    };
+    render(&dir.join(name), XYZ_SIZE, &figure).map(Some)
 }
 
 /// `fidelity.png`: one run of the real robot against its replay in the twin, joints and xyz.
