@@ -19,7 +19,7 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::render::{Area, Drawn, FAMILY, s};
+use crate::render::{Area, Backend, Drawn, FAMILY, s};
 
 /// Width of a one-column figure: 3.5 in at 300 dpi.
 pub(crate) const COLUMN: u32 = 1050;
@@ -39,13 +39,8 @@ pub(crate) fn font(size: u32) -> FontDesc<'static> {
     (FAMILY, size).into_font()
 }
 
-/// Text style anchored at `h`/`v`.
-pub(crate) fn text_style(size: u32, h: HPos, v: VPos) -> TextStyle<'static> {
-    font(size).color(&BLACK).pos(Pos::new(h, v))
-}
-
 /// Draws `text` at pixel `pos` of `area`, anchored at `h`/`v`.
-pub(crate) fn text<DB: DrawingBackend>(
+pub(crate) fn text<DB: Backend>(
     area: &Area<DB>,
     text: &str,
     pos: (i32, i32),
@@ -53,12 +48,31 @@ pub(crate) fn text<DB: DrawingBackend>(
     h: HPos,
     v: VPos,
 ) -> Drawn {
-    area.draw(&Text::new(text.to_string(), pos, text_style(size, h, v)))
+    ink_text(area, text, pos, size, Pos::new(h, v), BLACK)
+}
+
+/// Draws `text` in `colour` at pixel `pos` of `area`, anchored at `anchor`. A text anchored at
+/// `VPos::Center` has the middle of its digits and capitals on `pos`, in the PNG as in the SVG
+/// (plotters itself puts it a few pixels higher, by a different amount on each backend).
+pub(crate) fn ink_text<DB: Backend>(
+    area: &Area<DB>,
+    text: &str,
+    pos: (i32, i32),
+    size: u32,
+    anchor: Pos,
+    colour: RGBColor,
+) -> Drawn {
+    let (x, mut y) = pos;
+    if matches!(anchor.v_pos, VPos::Center) {
+        y += DB::centre_shift(size);
+    }
+    let style = font(size).color(&colour).pos(anchor);
+    area.draw(&Text::new(text.to_string(), (x, y), style))
         .map_err(s)
 }
 
 /// Draws `text` rotated by 270° (reading bottom to top) centred at pixel `pos`.
-pub(crate) fn vertical_text<DB: DrawingBackend>(
+pub(crate) fn vertical_text<DB: Backend>(
     area: &Area<DB>,
     text: &str,
     pos: (i32, i32),
@@ -73,7 +87,7 @@ pub(crate) fn vertical_text<DB: DrawingBackend>(
 }
 
 /// Draws `lines` as a title, centred one under the other, and returns the area below them.
-pub(crate) fn titled_lines<DB: DrawingBackend>(
+pub(crate) fn titled_lines<DB: Backend>(
     root: &Area<DB>,
     lines: &[String],
 ) -> Result<Area<DB>, String> {
@@ -174,6 +188,78 @@ pub(crate) fn log_ticks(range: &Range<f64>) -> Vec<f64> {
     ticks
 }
 
+/// Evenly spaced ticks of a linear axis, and the decimals their labels need.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Ticks {
+    /// Tick positions, ascending.
+    pub values: Vec<f64>,
+    /// Decimals of every label: as many as the step needs (`2`, `2.5`, `0.25`).
+    pub decimals: usize,
+}
+
+impl Ticks {
+    /// The finest ticks over `range` that are a step of 1, 2 or 5 × 10^k apart, at most `max`
+    /// of them, and (with more than one) at least `room(label)` px apart for each label on an
+    /// axis `length` px long.
+    pub(crate) fn fit(
+        range: &Range<f64>,
+        length: u32,
+        max: usize,
+        room: impl Fn(&str) -> u32,
+    ) -> Self {
+        let span = range.end - range.start;
+        if !(plottable(range.start) && plottable(range.end) && span > 0.0) {
+            return Self {
+                values: Vec::new(),
+                decimals: 0,
+            };
+        }
+        // From one step as wide as the whole span down to finer ones, until one does not fit.
+        let top = span.log10().ceil() as i32;
+        let mut best = Self::with_step(range, 10f64.powi(top), 0.max(-top) as usize);
+        'finer: for e in (top - 20..top).rev() {
+            for m in [5.0, 2.0, 1.0] {
+                let step = m * 10f64.powi(e);
+                let candidate = Self::with_step(range, step, 0.max(-e) as usize);
+                let apart = f64::from(length) * step / span;
+                let fits = candidate.values.len() <= max
+                    && candidate
+                        .values
+                        .iter()
+                        .all(|v| f64::from(room(&candidate.label(*v))) <= apart);
+                if !fits {
+                    break 'finer;
+                }
+                best = candidate;
+            }
+        }
+        best
+    }
+
+    /// Every multiple of `step` in `range`.
+    fn with_step(range: &Range<f64>, step: f64, decimals: usize) -> Self {
+        let first = (range.start / step - 1e-9).ceil() as i64;
+        let last = (range.end / step + 1e-9).floor() as i64;
+        let values = (first..=last).map(|i| i as f64 * step).collect();
+        Self { values, decimals }
+    }
+
+    /// The label of tick `v`.
+    pub(crate) fn label(&self, v: f64) -> String {
+        let text = format!("{v:.*}", self.decimals);
+        // No "-0" for a zero that came out of the multiplication as a negative zero.
+        if text
+            .trim_start_matches('-')
+            .chars()
+            .all(|c| c == '0' || c == '.')
+        {
+            text.trim_start_matches('-').to_string()
+        } else {
+            text
+        }
+    }
+}
+
 /// Tick label of a log axis: `0.001`, `0.2`, `50`, `2e-5`, `1e6`.
 pub(crate) fn log_tick(v: &f64) -> String {
     if !v.is_finite() || *v <= 0.0 {
@@ -262,7 +348,7 @@ pub(crate) enum Mark {
 
 /// Draws marker `shape` centred at pixel `at`, told apart where they overlap: 0 a filled
 /// circle, 1 an open triangle, 2 an open square, 3 a cross (cycling).
-pub(crate) fn marker<DB: DrawingBackend>(
+pub(crate) fn marker<DB: Backend>(
     area: &Area<DB>,
     at: (i32, i32),
     shape: usize,
@@ -324,7 +410,7 @@ pub(crate) fn legend_height(entries: &[(Mark, String)], width: u32) -> u32 {
 
 /// Draws a legend of `entries` from its top-left corner `at` on `area`, flowed into rows at most
 /// `width` px wide (give a small width for one entry per row).
-pub(crate) fn legend<DB: DrawingBackend>(
+pub(crate) fn legend<DB: Backend>(
     area: &Area<DB>,
     at: (i32, i32),
     width: u32,
@@ -379,16 +465,23 @@ impl TopLegend {
 }
 
 /// Draws `title` and then `legend` at the top of `root`; returns the area below them.
-pub(crate) fn title_and_legend<DB: DrawingBackend>(
+pub(crate) fn title_and_legend<DB: Backend>(
     root: &Area<DB>,
     title: &str,
     top: &TopLegend,
 ) -> Result<Area<DB>, String> {
     let area = titled_lines(root, &[title.to_string()])?;
+    top_legend(&area, top)
+}
+
+/// Draws `top` across the top of `area`; returns the area below it.
+pub(crate) fn top_legend<DB: Backend>(
+    area: &Area<DB>,
+    top: &TopLegend,
+) -> Result<Area<DB>, String> {
     let (w, _) = area.dim_in_pixel();
     let (legend_area, below) = area.split_vertically(top.height);
-    let (lx, ly) = legend_area.get_base_pixel();
-    legend(root, (lx + 20, ly + 10), w - 40, &top.entries)?;
+    legend(&legend_area, (20, 10), w - 40, &top.entries)?;
     Ok(below)
 }
 
@@ -422,6 +515,29 @@ mod tests {
         ];
         let runs = finite_runs(&p);
         assert_eq!(runs, vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]);
+    }
+
+    #[test]
+    fn linear_ticks_take_the_finest_step_that_fits() {
+        let wide = |_: &str| 0;
+        // 0..10 with at most 6 ticks: a step of 2, labels without decimals.
+        let t = Ticks::fit(&(0.0..9.98), 800, 6, wide);
+        assert_eq!(t.values, vec![0.0, 2.0, 4.0, 6.0, 8.0]);
+        assert_eq!(t.label(4.0), "4");
+        // Labels 100 px wide on a 300 px axis: 10 / 2 = 5 steps of 60 px do not fit, 2 of
+        // 150 px do.
+        let t = Ticks::fit(&(0.0..10.0), 300, 6, |_| 100);
+        assert_eq!(t.values, vec![0.0, 5.0, 10.0]);
+        let t = Ticks::fit(&(-0.3..0.45), 800, 4, wide);
+        assert_eq!(t.values.len(), 4);
+        assert_eq!(
+            t.values.iter().map(|v| t.label(*v)).collect::<Vec<_>>(),
+            ["-0.2", "0.0", "0.2", "0.4"]
+        );
+        assert_eq!(
+            Ticks::fit(&(5.0..5.0), 800, 4, wide).values,
+            Vec::<f64>::new()
+        );
     }
 
     #[test]

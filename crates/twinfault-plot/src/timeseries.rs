@@ -7,9 +7,10 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use crate::draw::{
-    CAPTION, DESC, LABEL, finite_bounds, finite_runs, font, padded, plottable, titled_lines,
+    CAPTION, DESC, LABEL, Mark, Ticks, TopLegend, finite_bounds, finite_runs, font, padded,
+    plottable, text_size, text_width, titled_lines, top_legend,
 };
-use crate::render::{Area, Drawn, Figure, s};
+use crate::render::{Area, Backend, Drawn, Figure, s};
 
 /// One curve of a panel.
 pub(crate) struct Line {
@@ -60,7 +61,7 @@ pub(crate) struct Panel {
     pub lines: Vec<Line>,
     /// Vertical markers (time, legend label), e.g. a fault onset.
     pub markers: Vec<(f64, String)>,
-    /// Whether to draw the legend in this panel.
+    /// Whether to draw the legend in this panel (inside the plot, top right).
     pub legend: bool,
     /// A fixed y range (shared by panels that are compared); the data's, padded, without.
     pub y_range: Option<Range<f64>>,
@@ -78,7 +79,23 @@ impl Panel {
             y_range: None,
         }
     }
+
+    /// Legend entries of the labelled curves, then of the first marker.
+    pub fn legend_entries(&self) -> Vec<(Mark, String)> {
+        let lines = self.lines.iter().filter_map(|l| {
+            let label = l.label.clone()?;
+            Some((Mark::Line(l.colour, l.dashed), label))
+        });
+        let marker = self
+            .markers
+            .first()
+            .map(|(_, label)| (Mark::Line(MARKER, true), label.clone()));
+        lines.chain(marker).collect()
+    }
 }
+
+/// Colour of the vertical markers.
+const MARKER: RGBColor = RED;
 
 /// The common time axis of a set of panels (`None` when no curve has a finite point).
 pub(crate) fn time_range<'a>(panels: impl IntoIterator<Item = &'a Panel>) -> Option<Range<f64>> {
@@ -98,7 +115,7 @@ pub(crate) fn time_range<'a>(panels: impl IntoIterator<Item = &'a Panel>) -> Opt
 }
 
 /// Draws `panel` into `area` over time range `x`; `x_desc` labels the time axis (bottom panels).
-pub(crate) fn draw_panel<DB: DrawingBackend>(
+pub(crate) fn draw_panel<DB: Backend>(
     area: &Area<DB>,
     panel: &Panel,
     x: Range<f64>,
@@ -112,34 +129,46 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
                 .map(|(_, y)| *y)
         })))
     });
+    let x_area = if x_desc.is_some() {
+        DESC + LABEL + 30
+    } else {
+        LABEL + 16
+    };
+    let y_area = DESC + LABEL * 3;
+    // The ticks get the room the plot will have: the area less margins, label areas and caption.
+    let (w, h) = area.dim_in_pixel();
+    let caption = panel
+        .caption
+        .as_ref()
+        .map_or(0, |c| text_size(c, CAPTION).1 + 10);
+    let plot_w = w.saturating_sub(8 + 30 + y_area);
+    let plot_h = h.saturating_sub(8 + 8 + x_area + caption);
+    let x_ticks = Ticks::fit(&x, plot_w, 6, |l| text_width(l, LABEL) + LABEL);
+    let y_ticks = Ticks::fit(&y, plot_h, 4, |_| LABEL);
     let mut builder = ChartBuilder::on(area);
     builder
         .margin(8)
         .margin_right(30)
-        .x_label_area_size(if x_desc.is_some() {
-            DESC + LABEL + 30
-        } else {
-            LABEL + 16
-        })
-        .y_label_area_size(DESC + LABEL * 3);
+        .x_label_area_size(x_area)
+        .y_label_area_size(y_area);
     if let Some(c) = &panel.caption {
         builder.caption(c, font(CAPTION));
     }
     let mut chart = builder
         .build_cartesian_2d(x.clone(), y.clone())
         .map_err(s)?;
-    let y_span = y.end - y.start;
-    let x_span = x.end - x.start;
-    let y_fmt = move |v: &f64| tick_label(*v, y_span);
-    let x_fmt = move |v: &f64| tick_label(*v, x_span);
+    let y_fmt = |v: &f64| y_ticks.label(*v);
+    let x_fmt = |v: &f64| x_ticks.label(*v);
     let mut mesh = chart.configure_mesh();
     mesh.y_desc(panel.y_desc.as_str())
         .y_label_formatter(&y_fmt)
         .x_label_formatter(&x_fmt)
         .label_style(font(LABEL))
         .axis_desc_style(font(DESC))
-        .x_labels(6)
-        .y_labels(4)
+        // Plotters picks the finest step of 1, 2 or 5 × 10^k with at most this many ticks:
+        // the step of `Ticks`, which is the finest that also leaves room for the labels.
+        .x_labels(x_ticks.values.len())
+        .y_labels(y_ticks.values.len())
         .light_line_style(WHITE);
     if let Some(d) = x_desc {
         mesh.x_desc(d);
@@ -179,7 +208,7 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         if !plottable(*t) || !x.contains(t) {
             continue;
         }
-        let style = RED.stroke_width(3);
+        let style = MARKER.stroke_width(3);
         let anno = chart
             .draw_series(std::iter::once(DashedPathElement::new(
                 vec![(*t, y.start), (*t, y.end)],
@@ -209,11 +238,7 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
 }
 
 /// Draws `panels` stacked top to bottom in `area`, the time axis labelled on the last one.
-pub(crate) fn draw_stack<DB: DrawingBackend>(
-    area: &Area<DB>,
-    panels: &[Panel],
-    x: Range<f64>,
-) -> Drawn {
+pub(crate) fn draw_stack<DB: Backend>(area: &Area<DB>, panels: &[Panel], x: Range<f64>) -> Drawn {
     if panels.is_empty() {
         return Ok(());
     }
@@ -237,21 +262,12 @@ pub(crate) fn draw_stack<DB: DrawingBackend>(
     Ok(())
 }
 
-/// Tick labels with as many decimals as a range of `span` needs: `50`, `2.5`, `0.25`.
-fn tick_label(v: f64, span: f64) -> String {
-    if span >= 20.0 {
-        format!("{v:.0}")
-    } else if span >= 2.0 {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.2}")
-    }
-}
-
 /// A titled stack of panels over a common time axis (observer, free-run figures).
 pub(crate) struct Stack {
     /// Figure title, one or more lines.
     pub title: Vec<String>,
+    /// A legend under the title, clear of the curves (none: each panel's own, if any).
+    pub legend: Option<TopLegend>,
     /// Panels, top to bottom.
     pub panels: Vec<Panel>,
     /// Time range.
@@ -259,8 +275,11 @@ pub(crate) struct Stack {
 }
 
 impl Figure for Stack {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
-        let area = titled_lines(root, &self.title)?;
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
+        let mut area = titled_lines(root, &self.title)?;
+        if let Some(top) = &self.legend {
+            area = top_legend(&area, top)?;
+        }
         draw_stack(&area, &self.panels, self.x.clone())
     }
 }
@@ -281,7 +300,7 @@ pub(crate) struct TwoColumns {
 }
 
 impl Figure for TwoColumns {
-    fn draw<DB: DrawingBackend>(&self, root: &Area<DB>) -> Drawn {
+    fn draw<DB: Backend>(&self, root: &Area<DB>) -> Drawn {
         let area = titled_lines(root, std::slice::from_ref(&self.title))?;
         let (l, r) = area.split_horizontally(area.dim_in_pixel().0 / 2);
         for (col, panels) in [(l, &self.left), (r, &self.right)] {
