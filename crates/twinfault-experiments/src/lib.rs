@@ -4,12 +4,14 @@
 #![warn(missing_docs)]
 
 pub mod cache;
+mod calibrate_stage;
 pub mod compare;
 pub mod config;
 pub mod datasets;
 pub mod diagnose;
 mod error;
 pub mod evaluate;
+mod evaluate_stage;
 pub mod fidelity;
 pub mod models;
 pub mod report;

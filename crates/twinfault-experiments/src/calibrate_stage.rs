@@ -1,0 +1,416 @@
+//! The calibrate stage: the surrogate's and the physics twin's process noise estimated on
+//! healthy twin runs, then every bank selected and calibrated on the twin calibration split
+//! (see [`crate::selection`]); the result is `runs/NAME/models/bank.json`.
+
+use serde::{Deserialize, Serialize};
+use twinfault_data::{Condition, Trajectory};
+use twinfault_filter::{BankConfig, Calibration};
+use twinfault_learn::{Precision, Surrogate};
+
+use crate::config::Experiment;
+use crate::error::ExperimentError;
+use crate::evaluate::{
+    PhysicsInput, SurrogateInput, bank_modes, bank_predictions, calibrate_bank,
+    one_step_error_variance, onset_stats, run_bank, surrogate_hold_values,
+};
+use crate::evaluate_stage::spread;
+use crate::models::{PhysicsModel, SurrogateModel};
+use crate::results::method;
+use crate::runner::{BankModels, Steps};
+use crate::selection::{GridPoint, SelectionContext, select_bank};
+
+/// One clip of the augmented bank's likelihood-ratio detector, tried on the twin calibration split
+/// with the bank's kept noise, trim and rule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectorRow {
+    /// The clip `a` of the per-step likelihood ratios.
+    pub llr_clip: f64,
+    /// The alarm level calibrated on the healthy calibration runs at this clip.
+    pub threshold: f64,
+    /// Faulty calibration runs with an alarm.
+    pub detected: usize,
+    /// Faulty calibration runs.
+    pub faulty: usize,
+    /// Healthy calibration runs with an alarm (in-sample: their maxima set the level).
+    pub healthy_alarms: usize,
+    /// Healthy calibration runs.
+    pub healthy: usize,
+    /// Median over detected faulty runs of the alarm time minus the true onset (s).
+    pub median_delay_s: Option<f64>,
+    /// Correct decisions on the calibration split under the kept rule.
+    pub correct: usize,
+    /// Whether this clip was kept.
+    pub chosen: bool,
+}
+
+/// Keeps the likelihood-ratio clip of `clips` that detects the most faulty runs of `all` at the
+/// alarm level calibrated on `healthy` (ties: the shorter median delay, then the earlier clip),
+/// after the rest of `cfg` was chosen; returns the bank with that clip and its calibration. The
+/// decision is scored too, and ranks first, since a clip changes it under the threshold rule.
+#[allow(clippy::too_many_arguments)]
+fn select_detector<M, I>(
+    model: &M,
+    input: &I,
+    cfg: &BankConfig,
+    clips: &[f64],
+    calibration: &twinfault_filter::CalibrationConfig,
+    labels: &[u8],
+    dt: f64,
+    m: usize,
+    healthy: &[&Trajectory],
+    all: &[&Trajectory],
+    table: &mut Vec<DetectorRow>,
+    say: &(dyn Fn(&str) + Sync),
+) -> Result<(BankConfig, Calibration), ExperimentError>
+where
+    M: twinfault_filter::DynamicsModel + Clone + Send + Sync,
+    I: crate::evaluate::BankInput + Sync,
+{
+    /// (correct, detected, minus the median delay in ms).
+    type Score = (usize, usize, i64);
+    let names = twinfault_data::label_names(m);
+    let name = |l: u8| {
+        names
+            .get(&l)
+            .cloned()
+            .unwrap_or_else(|| format!("label_{l}"))
+    };
+    let healthy_name = name(Condition::Healthy.id(m));
+    let mut best: Option<(Score, usize, BankConfig, Calibration)> = None;
+    for (i, &clip) in clips.iter().enumerate() {
+        say(&format!(
+            "{}: likelihood-ratio clip {}/{} ({clip})",
+            method::MEKF_SURROGATE_AUGMENTED,
+            i + 1,
+            clips.len()
+        ));
+        let mut c = cfg.clone();
+        c.detection.llr_clip = clip;
+        let cal = calibrate_bank(model, input, &c, calibration, m, healthy)?;
+        cal.apply(&mut c.detection)?;
+        let verdicts = run_bank(model, input, &c, m, all, &|| {})?;
+        // The evaluation's own bookkeeping: prediction rows, their onset statistics.
+        let (pairs, rows) =
+            bank_predictions("calibration", "", labels, &name, m, dt, all, &verdicts);
+        let correct = pairs.iter().filter(|(t, p)| t == p).count();
+        let onset = onset_stats(&rows);
+        let (detected, faulty) = (onset.detected, onset.faulty);
+        let median_delay_s = onset.median_detection_delay_s;
+        let alarms = rows
+            .iter()
+            .filter(|r| r.true_label == healthy_name && r.detection_s.is_some())
+            .count();
+        let threshold = cal.likelihood_threshold.unwrap_or(f64::NAN);
+        table.push(DetectorRow {
+            llr_clip: clip,
+            threshold,
+            detected,
+            faulty,
+            healthy_alarms: alarms,
+            healthy: all.len() - faulty,
+            median_delay_s,
+            correct,
+            chosen: false,
+        });
+        let delay_ms = median_delay_s.map_or(i64::MIN, |s| -(s * 1e3).round() as i64);
+        let score = (correct, detected, delay_ms);
+        if best.as_ref().is_none_or(|(b, _, _, _)| score > *b) {
+            best = Some((score, table.len() - 1, c, cal));
+        }
+    }
+    let (_, row, cfg, cal) = best.expect("the clip grid is not empty");
+    table[row].chosen = true;
+    Ok((cfg, cal))
+}
+
+/// Estimates the surrogate's process noise and the measurement noise from twin data, then
+/// calibrates and selects every bank on the twin calibration split (thresholds on its healthy
+/// runs, process-noise factor and decision rule on all of it).
+pub(crate) fn calibrate_all(
+    exp: &Experiment,
+    surrogate: &Surrogate,
+    healthy: &[&Trajectory],
+    all: &[&Trajectory],
+    steps: &Steps<'_>,
+) -> Result<BankModels, ExperimentError> {
+    let c = &exp.config;
+    let m = exp.diagnosed();
+    let model = SurrogateModel::new(surrogate.to_step(Precision::F32));
+    let input = SurrogateInput { diagnosed: m };
+    let surrogate_q = one_step_error_variance(
+        &model,
+        &input,
+        |tr, k| {
+            let mut x = tr.xyz[k].to_vec();
+            x.extend_from_slice(&tr.pos_at(k)[..m]);
+            x
+        },
+        m,
+        healthy,
+    );
+    let section = &c.bank;
+    let mut base = section.filter.clone();
+    let mut q = surrogate_q.clone();
+    if section.estimate_noise {
+        let r = c.twin.noise.xyz_std.powi(2) + section.measurement_noise_floor.powi(2);
+        base.ekf.measurement_noise = twinfault_filter::Covariance::Isotropic(r * section.r_scale);
+        q.iter_mut().for_each(|v| *v *= section.q_scale);
+    } else {
+        q = process_variances(&base.ekf.process_noise, q.len());
+    }
+    let offsets = exp
+        .conditions
+        .iter()
+        .any(|c| matches!(c, Condition::SteadyStateError { .. }));
+    base.modes = bank_modes(m, false, offsets);
+    base.hold_values = surrogate_hold_values(m, section.hold_from_estimate);
+    let trims = if section.select_on_twin {
+        section.trim_grid.clone()
+    } else {
+        vec![base.score.trim_fraction]
+    };
+    let point = |q_scale, q_xyz_scale| GridPoint {
+        q_scale,
+        q_xyz_scale,
+        change_point_drift: None,
+        onset: None,
+    };
+    let grid: Vec<GridPoint> = if section.select_on_twin {
+        section
+            .q_scale_grid
+            .iter()
+            .flat_map(|&j| section.q_xyz_scale_grid.iter().map(move |&x| point(j, x)))
+            .collect()
+    } else {
+        vec![point(1.0, 1.0)]
+    };
+    let margin_clips = if section.select_on_twin {
+        section.margin_clip_grid.clone()
+    } else {
+        vec![crate::selection::MARGIN_CLIP]
+    };
+    let ctx = SelectionContext {
+        model: &model,
+        input: &input,
+        calibration: &section.calibration,
+        diagnosed: m,
+        runs: all,
+        trims: &trims,
+        folds: section.selection_folds,
+        margin_clips: &margin_clips,
+    };
+    // The paper's bank's change-point drift and onset are further axes of its grid.
+    let (drifts, onsets) = if section.select_on_twin {
+        (
+            section.change_point_drift_grid.clone(),
+            section.change_point_onset_grid.clone(),
+        )
+    } else {
+        (
+            vec![0.0],
+            vec![twinfault_filter::OnsetSource::LikelihoodChangePoint],
+        )
+    };
+    let mut paper_grid = Vec::with_capacity(grid.len() * drifts.len() * onsets.len());
+    for p in &grid {
+        for &d in &drifts {
+            for &o in &onsets {
+                paper_grid.push(GridPoint {
+                    change_point_drift: Some(d),
+                    onset: Some(o),
+                    ..*p
+                });
+            }
+        }
+    }
+    let physics_grid: Vec<GridPoint> = if section.select_on_twin {
+        c.physics_bank
+            .q_scale_grid
+            .iter()
+            .map(|&f| point(f, 1.0))
+            .collect()
+    } else {
+        vec![point(1.0, 1.0)]
+    };
+    let select_clip = section.select_on_twin
+        && section.augmented_detection == twinfault_filter::DetectionStatistic::LikelihoodRatio;
+    // The bar's steps: one bank run over the calibration split each.
+    steps.expect(
+        paper_grid.len()
+            + if section.augmented {
+                grid.len()
+                    + if select_clip {
+                        section.llr_clip_grid.len()
+                    } else {
+                        0
+                    }
+            } else {
+                0
+            }
+            + if c.physics_bank.enabled {
+                physics_grid.len()
+            } else {
+                0
+            },
+    );
+    let say = &|msg: &str| steps.step(msg);
+    let mut selection = Vec::new();
+    let mut detector_selection = Vec::new();
+    let mut clips = Vec::new();
+
+    let (augmented, augmented_calibration) = if section.augmented {
+        let mut aug = base.clone();
+        aug.modes = bank_modes(m, true, offsets);
+        aug.detection.statistic = section.augmented_detection;
+        let (cfg, cal) = select_bank(
+            &ctx,
+            method::MEKF_SURROGATE_AUGMENTED,
+            &aug,
+            &q,
+            3,
+            &grid,
+            section.augmented_detection,
+            &mut selection,
+            &mut clips,
+            say,
+        )?;
+        let (cfg, cal) = if select_clip {
+            let labels: Vec<u8> = exp.conditions.iter().map(|c| c.id(m)).collect();
+            select_detector(
+                &model,
+                &input,
+                &cfg,
+                &section.llr_clip_grid,
+                &section.calibration,
+                &labels,
+                c.twin.dt,
+                m,
+                healthy,
+                all,
+                &mut detector_selection,
+                say,
+            )?
+        } else {
+            (cfg, cal)
+        };
+        (Some(cfg), Some(cal))
+    } else {
+        (None, None)
+    };
+
+    // The paper's bank: the nominal observer over the whole run, a fault declared when its
+    // whole-trajectory RMSE passes the level calibrated on healthy twin runs, then the stuck
+    // observer with the lowest score; each stuck observer holds its motor's last command
+    // before the onset, dated by the likelihood change point of one onset observer per motor
+    // (with the augmented bank's likelihood-ratio clip when it has one).
+    let mut paper = base.clone();
+    paper.modes = bank_modes(m, false, offsets);
+    paper.hold_values = surrogate_hold_values(m, false);
+    paper.onset = twinfault_filter::OnsetSource::LikelihoodChangePoint;
+    if let Some(aug) = &augmented {
+        paper.detection.llr_clip = aug.detection.llr_clip;
+        paper.detection.llr_drift = aug.detection.llr_drift;
+    }
+    let (standard, calibration) = select_bank(
+        &ctx,
+        method::MEKF_SURROGATE,
+        &paper,
+        &q,
+        3,
+        &paper_grid,
+        twinfault_filter::DetectionStatistic::TrajectoryRmse,
+        &mut selection,
+        &mut clips,
+        say,
+    )?;
+
+    let (physics, physics_calibration) = if c.physics_bank.enabled {
+        let model = PhysicsModel::new(&exp.robot, &c.twin, m);
+        let input = PhysicsInput { diagnosed: m };
+        let dt = c.twin.dt;
+        let few = &healthy[..healthy.len().min(c.physics_bank.max_calibration)];
+        let q = one_step_error_variance(
+            &model,
+            &input,
+            |tr, k| {
+                let mut x = tr.pos_at(k)[..m].to_vec();
+                let prev = tr.pos_at(k.saturating_sub(1));
+                x.extend((0..m).map(|j| (tr.pos_at(k)[j] - prev[j]) / dt));
+                x
+            },
+            m,
+            few,
+        );
+        let mut cfg = base.clone();
+        cfg.ekf.initial_covariance = twinfault_filter::Covariance::Isotropic(1e-4);
+        cfg.ekf.jacobian = section.physics_jacobian.clone();
+        cfg.hold_values = if section.hold_from_estimate {
+            (0..m).map(twinfault_filter::HoldValue::Estimate).collect()
+        } else {
+            vec![twinfault_filter::HoldValue::Command; m]
+        };
+        let labels: Vec<u8> = exp.conditions.iter().map(|c| c.id(m)).collect();
+        // Its calibration runs: evenly over the labels, plus healthy runs for the level.
+        let mut runs = spread(all, &labels, c.physics_bank.max_calibration);
+        for tr in few {
+            if !runs.iter().any(|r| r.id == tr.id) {
+                runs.push(tr);
+            }
+        }
+        let q: Vec<f64> = q.iter().map(|v| v * section.q_scale).collect();
+        // No end-effector states: the grid's second factor is unused.
+        // The paper's protocol with the physics twin as the model; its onset is the CUSUM of
+        // the nominal residuals at the end of the run (no onset observers: the timing baseline
+        // keeps its five observers).
+        cfg.onset = twinfault_filter::OnsetSource::EndOfRun;
+        let pctx = SelectionContext {
+            model: &model,
+            input: &input,
+            calibration: &section.calibration,
+            diagnosed: m,
+            runs: &runs,
+            trims: &trims,
+            folds: section.selection_folds,
+            margin_clips: &margin_clips,
+        };
+        let (cfg, cal) = select_bank(
+            &pctx,
+            method::MEKF_PHYSICS,
+            &cfg,
+            &q,
+            0,
+            &physics_grid,
+            twinfault_filter::DetectionStatistic::TrajectoryRmse,
+            &mut selection,
+            &mut clips,
+            say,
+        )?;
+        (Some(cfg), Some(cal))
+    } else {
+        (None, None)
+    };
+
+    Ok(BankModels {
+        diagnosed: m,
+        labels: twinfault_data::label_names(m),
+        standard,
+        augmented,
+        calibration,
+        augmented_calibration,
+        physics,
+        physics_calibration,
+        surrogate_q,
+        selection,
+        detector_selection,
+        margin_clips: clips,
+    })
+}
+
+/// The diagonal of a configured covariance (the process noise the user set by hand).
+fn process_variances(cov: &twinfault_filter::Covariance, n: usize) -> Vec<f64> {
+    match cov {
+        twinfault_filter::Covariance::Isotropic(v) => vec![*v; n],
+        twinfault_filter::Covariance::Diagonal(d) => d.clone(),
+        twinfault_filter::Covariance::Full(rows) => (0..n).map(|i| rows[i][i]).collect(),
+    }
+}
