@@ -17,7 +17,7 @@ use crate::evaluate_stage::spread;
 use crate::models::{PhysicsModel, SurrogateModel};
 use crate::results::method;
 use crate::runner::{BankModels, Steps};
-use crate::selection::{GridPoint, SelectionContext, select_bank};
+use crate::selection::{BankGrid, GridPoint, SelectionContext, SelectionTables, select_bank};
 
 /// One clip of the augmented bank's likelihood-ratio detector, tried on the twin calibration split
 /// with the bank's kept noise, trim and rule.
@@ -254,9 +254,8 @@ pub(crate) fn calibrate_all(
             },
     );
     let say = &|msg: &str| steps.step(msg);
-    let mut selection = Vec::new();
+    let mut tables = SelectionTables::default();
     let mut detector_selection = Vec::new();
-    let mut clips = Vec::new();
 
     let (augmented, augmented_calibration) = if section.augmented {
         let mut aug = base.clone();
@@ -264,14 +263,15 @@ pub(crate) fn calibrate_all(
         aug.detection.statistic = section.augmented_detection;
         let (cfg, cal) = select_bank(
             &ctx,
-            method::MEKF_SURROGATE_AUGMENTED,
-            &aug,
-            &q,
-            3,
-            &grid,
-            section.augmented_detection,
-            &mut selection,
-            &mut clips,
+            &BankGrid {
+                name: method::MEKF_SURROGATE_AUGMENTED,
+                base: &aug,
+                q: &q,
+                xyz_states: 3,
+                grid: &grid,
+                statistic: section.augmented_detection,
+            },
+            &mut tables,
             say,
         )?;
         let (cfg, cal) = if select_clip {
@@ -313,14 +313,15 @@ pub(crate) fn calibrate_all(
     }
     let (standard, calibration) = select_bank(
         &ctx,
-        method::MEKF_SURROGATE,
-        &paper,
-        &q,
-        3,
-        &paper_grid,
-        twinfault_filter::DetectionStatistic::TrajectoryRmse,
-        &mut selection,
-        &mut clips,
+        &BankGrid {
+            name: method::MEKF_SURROGATE,
+            base: &paper,
+            q: &q,
+            xyz_states: 3,
+            grid: &paper_grid,
+            statistic: twinfault_filter::DetectionStatistic::TrajectoryRmse,
+        },
+        &mut tables,
         say,
     )?;
 
@@ -375,14 +376,15 @@ pub(crate) fn calibrate_all(
         };
         let (cfg, cal) = select_bank(
             &pctx,
-            method::MEKF_PHYSICS,
-            &cfg,
-            &q,
-            0,
-            &physics_grid,
-            twinfault_filter::DetectionStatistic::TrajectoryRmse,
-            &mut selection,
-            &mut clips,
+            &BankGrid {
+                name: method::MEKF_PHYSICS,
+                base: &cfg,
+                q: &q,
+                xyz_states: 0,
+                grid: &physics_grid,
+                statistic: twinfault_filter::DetectionStatistic::TrajectoryRmse,
+            },
+            &mut tables,
             say,
         )?;
         (Some(cfg), Some(cal))
@@ -400,9 +402,9 @@ pub(crate) fn calibrate_all(
         physics,
         physics_calibration,
         surrogate_q,
-        selection,
+        selection: tables.rows,
         detector_selection,
-        margin_clips: clips,
+        margin_clips: tables.clips,
     })
 }
 

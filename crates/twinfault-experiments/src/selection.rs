@@ -144,6 +144,31 @@ pub struct SelectionContext<'a, M, I> {
     pub margin_clips: &'a [f64],
 }
 
+/// The bank a selection runs: its base configuration and the grid it is chosen from.
+pub struct BankGrid<'a> {
+    /// Which bank (`mekf_surrogate`, `mekf_surrogate_augmented`, `mekf_physics`).
+    pub name: &'a str,
+    /// The configuration every candidate starts from.
+    pub base: &'a BankConfig,
+    /// The estimated process-noise variances the factors scale.
+    pub q: &'a [f64],
+    /// How many leading states take the end-effector factor.
+    pub xyz_states: usize,
+    /// The grid points.
+    pub grid: &'a [GridPoint],
+    /// The detector's statistic for detect-then-isolate.
+    pub statistic: DetectionStatistic,
+}
+
+/// Every candidate and clip tried, over all banks (saved with the results).
+#[derive(Debug, Clone, Default)]
+pub struct SelectionTables {
+    /// The candidates.
+    pub rows: Vec<SelectionRow>,
+    /// The criterion's clips.
+    pub clips: Vec<ClipRow>,
+}
+
 /// One candidate clip of a bank's selection criterion, judged by nested cross-validation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ClipRow {
@@ -275,29 +300,30 @@ fn judge(
     }
 }
 
-/// Runs `base` at every grid point over the calibration runs, scores every (point, trim,
+/// Runs the bank at every grid point over the calibration runs, scores every (point, trim,
 /// protocol) by k-fold cross-validation, chooses the margin clip by nested cross-validation and
 /// keeps the simplest candidate within one standard error of the best (see the module docs).
-/// `statistic` is the bank's detector for detect-then-isolate; `xyz_states` leading states take
-/// the second factor. Returns the kept bank (level calibrated on every healthy calibration run)
-/// and its calibration; appends every candidate to `table` and every clip to `clips`.
-#[allow(clippy::too_many_arguments)]
+/// Returns the kept bank (level calibrated on every healthy calibration run) and its
+/// calibration; appends every candidate and clip to `tables`.
 pub fn select_bank<M, I>(
     ctx: &SelectionContext<'_, M, I>,
-    name: &str,
-    base: &BankConfig,
-    q: &[f64],
-    xyz_states: usize,
-    grid: &[GridPoint],
-    statistic: DetectionStatistic,
-    table: &mut Vec<SelectionRow>,
-    clips: &mut Vec<ClipRow>,
+    bank: &BankGrid<'_>,
+    tables: &mut SelectionTables,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<(BankConfig, Calibration), ExperimentError>
 where
     M: DynamicsModel + Clone + Send + Sync,
     I: BankInput + Sync,
 {
+    let BankGrid {
+        name,
+        base,
+        q,
+        xyz_states,
+        grid,
+        statistic,
+    } = *bank;
+    let (table, clips) = (&mut tables.rows, &mut tables.clips);
     let m = ctx.diagnosed;
     let healthy_label = Condition::Healthy.id(m);
     let folds = stratified_folds(ctx.runs, ctx.folds);
