@@ -308,11 +308,20 @@ impl ArmSim {
         let Some((mb, _)) = self.world.multibody_joints.get_mut(self.handles[0]) else {
             return;
         };
+        // Back to zero, then to the new angles: `c + (−c)` and `0 + q` are exact in floating
+        // point, so the angles set are exactly `q` whatever the twin ran before (a single
+        // displacement `q − c` would round differently after different histories).
         let ndofs = mb.ndofs();
         let mut disp: Vec<Real> = vec![0.0; ndofs];
         for (i, d) in self.dof.iter().enumerate() {
             if let Some(d) = *d {
-                disp[d] = (state.q[i] - current.q[i]) as Real;
+                disp[d] = -(current.q[i] as Real);
+            }
+        }
+        mb.apply_displacements(&disp);
+        for (i, d) in self.dof.iter().enumerate() {
+            if let Some(d) = *d {
+                disp[d] = state.q[i] as Real;
             }
         }
         mb.apply_displacements(&disp);

@@ -445,3 +445,34 @@ fn drawing_the_servo_timing_per_trajectory_changes_nothing_else() {
     assert_eq!(other.cmd, plain.cmd);
     assert_ne!(other.pos, plain.pos);
 }
+
+#[test]
+fn a_set_state_does_not_remember_what_the_twin_ran_before() {
+    // The physics-twin bank sets the state before every transition; the step after it must
+    // not depend on the twin's history (which trajectory, which observer ran before).
+    let robot = armpi();
+    let state = JointState {
+        q: vec![0.3137, -0.7211, 1.0493, 0.2217, 0.0],
+        qd: vec![0.05, -0.1, 0.2, 0.0, 0.0],
+    };
+    let command = [0.35, -0.7, 1.1, 0.25, 0.0];
+    let step_from = |history: &[Vec<f64>]| {
+        let mut sim = ArmSim::new(&robot, &nominal(&robot), &[0.0; 5]);
+        for c in history {
+            sim.step(c);
+        }
+        sim.set_state(&state);
+        sim.step(&command);
+        sim.state()
+    };
+    let fresh = step_from(&[]);
+    for history in [
+        ramp_and_hold(37),
+        vec![vec![-1.2, 0.4, -0.9, 1.3, 0.0]; 25],
+    ] {
+        let after = step_from(&history);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&after.q), bits(&fresh.q));
+        assert_eq!(bits(&after.qd), bits(&fresh.qd));
+    }
+}
