@@ -466,10 +466,7 @@ fn a_set_state_does_not_remember_what_the_twin_ran_before() {
         sim.state()
     };
     let fresh = step_from(&[]);
-    for history in [
-        ramp_and_hold(37),
-        vec![vec![-1.2, 0.4, -0.9, 1.3, 0.0]; 25],
-    ] {
+    for history in [ramp_and_hold(37), vec![vec![-1.2, 0.4, -0.9, 1.3, 0.0]; 25]] {
         let after = step_from(&history);
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&after.q), bits(&fresh.q));
