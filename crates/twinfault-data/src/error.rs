@@ -47,6 +47,14 @@ pub enum DataError {
         #[source]
         source: parquet::errors::ParquetError,
     },
+    /// The file's own sizes or offsets are impossible (a corrupt footer or header).
+    #[error("{path}: corrupt: {problem}")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is impossible about it.
+        problem: String,
+    },
     /// A column we need is missing or has the wrong type.
     #[error("{path}: column `{column}`: {problem}")]
     Column {

@@ -10,8 +10,10 @@ use std::path::Path;
 use std::sync::Arc;
 
 use parquet::basic::{Compression, Encoding};
+use parquet::column::page::{Page, PageReader};
 use parquet::column::reader::ColumnReader;
 use parquet::data_type::{DoubleType, Int32Type, Int64Type};
+use parquet::file::metadata::ParquetMetaData;
 use parquet::file::properties::WriterProperties;
 use parquet::file::reader::{FileReader, SerializedFileReader};
 use parquet::file::writer::SerializedFileWriter;
@@ -23,6 +25,19 @@ use crate::trajectory::Trajectory;
 
 /// Trajectories per row group: large enough to compress well, small enough to stream.
 const TRAJECTORIES_PER_ROW_GROUP: usize = 64;
+
+/// Records read per call: the decoder sizes its output from a page header's value count, so
+/// reading in batches keeps a lying header from allocating more than one batch ahead of the
+/// values that actually decode.
+const READ_BATCH: usize = 1 << 16;
+
+/// The most rows a file of `bytes` bytes can hold: `t` increases within each trajectory, so no
+/// encoding this build decodes (plain, dictionary indices bit-packed at >= 1 bit, byte-stream
+/// split under Snappy, which packs at most 64 bytes into 3) stores a row of it in under 1/8 byte.
+/// A footer that claims more is corrupt, and is refused before anything is allocated for it.
+fn max_rows(bytes: u64) -> u64 {
+    bytes.saturating_mul(8)
+}
 
 fn column_names(n_joints: usize) -> Vec<String> {
     let mut names: Vec<String> = ["trajectory", "label", "step", "t"]
@@ -161,7 +176,12 @@ pub fn read_trajectories(path: &Path, n_joints: usize) -> Result<Vec<Trajectory>
         source,
     };
     let file = File::open(path).map_err(|e| DataError::io(path, "cannot open", e))?;
+    let file_len = file
+        .metadata()
+        .map_err(|e| DataError::io(path, "cannot stat", e))?
+        .len();
     let reader = SerializedFileReader::new(file).map_err(pq)?;
+    check_footer(path, reader.metadata(), file_len)?;
     let schema = reader.metadata().file_metadata().schema_descr();
     let index: HashMap<String, usize> = (0..schema.num_columns())
         .map(|i| (schema.column(i).name().to_string(), i))
@@ -177,11 +197,45 @@ pub fn read_trajectories(path: &Path, n_joints: usize) -> Result<Vec<Trajectory>
         positions.push(i);
     }
 
+    // The parquet crate indexes some decoded buffers without checking them against the page
+    // headers; what `check_pages` cannot rule out in advance still must not take the caller
+    // down, so a panic in the decoder becomes an error naming the file.
+    let decoded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        read_groups(path, &reader, &positions, &names)
+    }));
+    let columns = decoded.unwrap_or_else(|panic| {
+        let what = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("no message");
+        Err(DataError::Corrupt {
+            path: path.to_path_buf(),
+            problem: format!("the Parquet decoder failed on a corrupt page ({what})"),
+        })
+    })?;
+    if columns.is_empty() {
+        return Ok(Vec::new());
+    }
+    from_columns(path, &names, columns, n_joints)
+}
+
+fn read_groups(
+    path: &Path,
+    reader: &SerializedFileReader<File>,
+    positions: &[usize],
+    names: &[String],
+) -> Result<Vec<Column>, DataError> {
+    let pq = |source| DataError::Parquet {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut columns: Vec<Column> = Vec::new();
     for g in 0..reader.num_row_groups() {
         let group = reader.get_row_group(g).map_err(pq)?;
         let rows = group.metadata().num_rows() as usize;
-        for (c, (&i, name)) in positions.iter().zip(&names).enumerate() {
+        for (c, (&i, name)) in positions.iter().zip(names).enumerate() {
+            check_pages(path, group.get_column_page_reader(i).map_err(pq)?, name)?;
             let col = read_column(group.get_column_reader(i).map_err(pq)?, rows, path, name)?;
             if g == 0 {
                 columns.push(col);
@@ -195,10 +249,132 @@ pub fn read_trajectories(path: &Path, n_joints: usize) -> Result<Vec<Trajectory>
             }
         }
     }
-    if columns.is_empty() {
-        return Ok(Vec::new());
+    Ok(columns)
+}
+
+/// Checks what the parquet crate's decoder assumes and does not check, both found by
+/// `tests/fuzz_dataset.rs`: that each byte-stream-split page holds the values its header counts
+/// (it indexes past the end of the buffer otherwise), and that a dictionary-encoded page comes
+/// after a dictionary page (it panics on an `expect` otherwise).
+fn check_pages(path: &Path, pages: Box<dyn PageReader>, name: &str) -> Result<(), DataError> {
+    let corrupt = |problem: String| DataError::Corrupt {
+        path: path.to_path_buf(),
+        problem,
+    };
+    let mut dictionary = false;
+    for (k, page) in pages.enumerate() {
+        let page = page.map_err(|source| DataError::Parquet {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let encoding = match &page {
+            Page::DictionaryPage { .. } => {
+                dictionary = true;
+                continue;
+            }
+            Page::DataPage { encoding, .. } | Page::DataPageV2 { encoding, .. } => *encoding,
+        };
+        if matches!(
+            encoding,
+            Encoding::RLE_DICTIONARY | Encoding::PLAIN_DICTIONARY
+        ) && !dictionary
+        {
+            return Err(corrupt(format!(
+                "column `{name}`, page {k}: dictionary-encoded, but no dictionary page precedes it"
+            )));
+        }
+        let (values, bytes) = match &page {
+            Page::DataPage {
+                buf,
+                num_values,
+                encoding: Encoding::BYTE_STREAM_SPLIT,
+                ..
+            } => (u64::from(*num_values), buf.len() as u64),
+            Page::DataPageV2 {
+                buf,
+                num_values,
+                num_nulls,
+                encoding: Encoding::BYTE_STREAM_SPLIT,
+                def_levels_byte_len,
+                rep_levels_byte_len,
+                ..
+            } => (
+                u64::from(num_values.saturating_sub(*num_nulls)),
+                (buf.len() as u64)
+                    .saturating_sub(u64::from(*def_levels_byte_len))
+                    .saturating_sub(u64::from(*rep_levels_byte_len)),
+            ),
+            _ => continue,
+        };
+        if values.saturating_mul(8) > bytes {
+            return Err(corrupt(format!(
+                "column `{name}`, page {k}: the header counts {values} values but the page \
+                 holds {bytes} bytes of them"
+            )));
+        }
     }
-    from_columns(path, &names, columns, n_joints)
+    Ok(())
+}
+
+/// Checks the sizes and offsets the footer claims against the file before any is acted on: the
+/// parquet crate panics on a negative column offset or size (found by `tests/fuzz_dataset.rs`),
+/// and a row count is what the column buffers are sized from.
+fn check_footer(path: &Path, meta: &ParquetMetaData, file_len: u64) -> Result<(), DataError> {
+    let corrupt = |problem: String| DataError::Corrupt {
+        path: path.to_path_buf(),
+        problem,
+    };
+    let mut total: u64 = 0;
+    for (g, group) in meta.row_groups().iter().enumerate() {
+        let rows = u64::try_from(group.num_rows())
+            .map_err(|_| corrupt(format!("row group {g} claims {} rows", group.num_rows())))?;
+        total = total.saturating_add(rows);
+        if total > max_rows(file_len) {
+            return Err(corrupt(format!(
+                "the row groups claim {total} rows by row group {g}, more than a {file_len}-byte \
+                 file can hold (at most {})",
+                max_rows(file_len)
+            )));
+        }
+        for column in group.columns() {
+            let start = column
+                .dictionary_page_offset()
+                .unwrap_or(column.data_page_offset());
+            let len = column.compressed_size();
+            let inside = u64::try_from(start)
+                .ok()
+                .zip(u64::try_from(len).ok())
+                .and_then(|(s, l)| s.checked_add(l))
+                .is_some_and(|end| end <= file_len);
+            if !inside {
+                return Err(corrupt(format!(
+                    "row group {g}, column `{}`: {len} bytes from offset {start} do not lie \
+                     within the {file_len}-byte file",
+                    column.column_path()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reads `rows` records in batches of [`READ_BATCH`]; `None` if the column ends early.
+fn read_batched<T: parquet::data_type::DataType>(
+    r: &mut parquet::column::reader::ColumnReaderImpl<T>,
+    rows: usize,
+) -> parquet::errors::Result<Option<Vec<T::T>>>
+where
+    T::T: Default + Clone,
+{
+    let mut v = Vec::with_capacity(rows.min(READ_BATCH));
+    while v.len() < rows {
+        let want = (rows - v.len()).min(READ_BATCH);
+        let (n, _, _) = r.read_records(want, None, None, &mut v)?;
+        if n == 0 {
+            return Ok(None);
+        }
+    }
+    Ok(Some(v))
 }
 
 fn read_column(
@@ -219,28 +395,22 @@ fn read_column(
     let want_f64 = !["trajectory", "label", "step", "fault_motor", "seed"].contains(&name);
     Ok(match reader {
         ColumnReader::Int32ColumnReader(mut r) if name != "seed" && !want_f64 => {
-            let mut v = Vec::with_capacity(rows);
-            let (n, _, _) = r.read_records(rows, None, None, &mut v).map_err(pq)?;
-            if n != rows {
-                return Err(expect("INT32 (no nulls)"));
+            match read_batched(&mut r, rows).map_err(pq)? {
+                Some(v) => Column::I32(v),
+                None => return Err(expect("INT32 (no nulls)")),
             }
-            Column::I32(v)
         }
         ColumnReader::Int64ColumnReader(mut r) if name == "seed" => {
-            let mut v = Vec::with_capacity(rows);
-            let (n, _, _) = r.read_records(rows, None, None, &mut v).map_err(pq)?;
-            if n != rows {
-                return Err(expect("INT64 (no nulls)"));
+            match read_batched(&mut r, rows).map_err(pq)? {
+                Some(v) => Column::I64(v),
+                None => return Err(expect("INT64 (no nulls)")),
             }
-            Column::I64(v)
         }
         ColumnReader::DoubleColumnReader(mut r) if want_f64 => {
-            let mut v = Vec::with_capacity(rows);
-            let (n, _, _) = r.read_records(rows, None, None, &mut v).map_err(pq)?;
-            if n != rows {
-                return Err(expect("DOUBLE (no nulls)"));
+            match read_batched(&mut r, rows).map_err(pq)? {
+                Some(v) => Column::F64(v),
+                None => return Err(expect("DOUBLE (no nulls)")),
             }
-            Column::F64(v)
         }
         _ => {
             return Err(expect(if want_f64 {

@@ -58,6 +58,15 @@ pub enum LearnError {
         /// burn's message (its error type is not `'static`-friendly to wrap).
         message: String,
     },
+    /// A saved model's file holds what no saved model can (a size out of range, a non-finite
+    /// statistic or weight, a config that fails its check).
+    #[error("{path}: {problem}")]
+    Saved {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong in it.
+        problem: String,
+    },
     /// A saved model does not fit the data or the request (dimensions, classes).
     #[error("model mismatch: {problem}")]
     Mismatch {

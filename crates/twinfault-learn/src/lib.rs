@@ -64,6 +64,7 @@ mod error;
 mod kernel;
 mod log;
 mod lstm;
+mod saved;
 pub mod surrogate;
 
 pub use classifier::{Classifier, ClassifierConfig, train_classifier};

@@ -18,6 +18,14 @@ pub enum RobotError {
         #[source]
         source: std::io::Error,
     },
+    /// The path is not a regular file of a size a URDF can have (a device, a directory, a FIFO).
+    #[error("{path}: cannot be read as a URDF: {problem}")]
+    NotAUrdfFile {
+        /// The URDF path.
+        path: PathBuf,
+        /// What it is instead.
+        problem: String,
+    },
     /// The XML is not a URDF `urdf-rs` can parse.
     #[error("{path}: not a valid URDF document (broken XML or a malformed element)")]
     Parse {
@@ -26,6 +34,17 @@ pub enum RobotError {
         /// The parser's error, with its position where it gives one.
         #[source]
         source: urdf_rs::UrdfError,
+    },
+    /// Elements nest deeper than a URDF ever needs (refused before parsing, which would recurse
+    /// once per level and could overflow the stack).
+    #[error("{path}:{line}: elements nest more than {limit} levels deep; a URDF needs about six")]
+    TooDeep {
+        /// The URDF path.
+        path: PathBuf,
+        /// 1-based line of the first element past the limit.
+        line: usize,
+        /// The deepest nesting accepted.
+        limit: usize,
     },
     /// A joint names a parent or child link that the file does not define.
     #[error(
@@ -120,7 +139,7 @@ pub enum RobotError {
         previous: String,
     },
     /// A mass, inertia, axis or origin value is negative, not finite or degenerate.
-    #[error("{path}: <{element}> of `{owner}`: {field} = {value} but expected {expected}")]
+    #[error("{path}: <{element}> of `{owner}`: {field} = {value:?} but expected {expected}")]
     BadValue {
         /// The URDF path.
         path: PathBuf,

@@ -25,6 +25,7 @@
 mod error;
 mod model;
 mod servo;
+mod xml_depth;
 
 pub use error::RobotError;
 pub use model::{ActuatedJoint, Body, ChainSpec, RobotModel};

@@ -8,6 +8,16 @@ use nalgebra::{Isometry3, Matrix3, Translation3, Unit, UnitQuaternion, Vector3};
 use sha2::{Digest, Sha256};
 
 use crate::error::RobotError;
+use crate::xml_depth::{MAX_DEPTH, too_deep_at};
+
+/// The largest URDF file read (bytes); the ArmPi's is 20 kB.
+const MAX_URDF_BYTES: u64 = 64 << 20;
+/// The largest origin offset accepted (m): far beyond any arm, far below where sums overflow.
+const MAX_OFFSET_M: f64 = 1e3;
+/// The largest link mass accepted (kg).
+const MAX_MASS_KG: f64 = 1e6;
+/// The largest inertia component accepted (kg·m²).
+const MAX_INERTIA: f64 = 1e6;
 
 /// Which joints of a URDF are actuated and which link is the end-effector.
 ///
@@ -78,15 +88,44 @@ impl RobotModel {
     /// Reads and validates a URDF file.
     pub fn from_urdf_file(path: impl AsRef<Path>, spec: &ChainSpec) -> Result<Self, RobotError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| RobotError::Io {
+        let io = |source| RobotError::Io {
             path: path.to_path_buf(),
             source,
-        })?;
+        };
+        // A configuration can name any path: a device such as /dev/zero never ends, so only
+        // a regular file of sane size is read (found by tests/fuzz_config.rs).
+        let meta = std::fs::metadata(path).map_err(io)?;
+        if !meta.is_file() || meta.len() > MAX_URDF_BYTES {
+            return Err(RobotError::NotAUrdfFile {
+                path: path.to_path_buf(),
+                problem: if meta.is_file() {
+                    format!(
+                        "{} bytes, more than the {MAX_URDF_BYTES} a URDF may have",
+                        meta.len()
+                    )
+                } else {
+                    "not a regular file".into()
+                },
+            });
+        }
+        let mut text = String::new();
+        std::io::Read::read_to_string(
+            &mut std::io::Read::take(std::fs::File::open(path).map_err(io)?, MAX_URDF_BYTES),
+            &mut text,
+        )
+        .map_err(io)?;
         Self::from_urdf_str(&text, path, spec)
     }
 
     /// Validates a URDF given as text; `source` is only used in error messages and the manifest.
     pub fn from_urdf_str(text: &str, source: &Path, spec: &ChainSpec) -> Result<Self, RobotError> {
+        if let Some(line) = too_deep_at(text, MAX_DEPTH) {
+            return Err(RobotError::TooDeep {
+                path: source.to_path_buf(),
+                line,
+                limit: MAX_DEPTH,
+            });
+        }
         let urdf = urdf_rs::read_from_string(text).map_err(|e| RobotError::Parse {
             path: source.to_path_buf(),
             source: e,
@@ -200,14 +239,27 @@ impl Builder<'_> {
                 return Err(self.bad("origin", owner, f, *v, "a finite number"));
             }
         }
+        // Finite is not enough: offsets near f64::MAX overflow to infinity once composed
+        // (found by tests/fuzz_urdf.rs). No arm is a kilometre long.
+        for (v, f) in p.xyz.0.iter().zip(XYZ) {
+            if v.abs() > MAX_OFFSET_M {
+                return Err(self.bad("origin", owner, f, *v, "an offset within ±1000 m"));
+            }
+        }
         Ok(())
     }
 
     fn check_inertial(&self, link: &urdf_rs::Link) -> Result<(), RobotError> {
         let inertial = &link.inertial;
         let m = inertial.mass.value;
-        if !(m.is_finite() && m >= 0.0) {
-            return Err(self.bad("inertial", &link.name, "mass", m, "a finite mass >= 0 kg"));
+        if !(m.is_finite() && (0.0..=MAX_MASS_KG).contains(&m)) {
+            return Err(self.bad(
+                "inertial",
+                &link.name,
+                "mass",
+                m,
+                "a finite mass >= 0 kg and at most 1e6 kg",
+            ));
         }
         let i = &inertial.inertia;
         for (v, f) in [
@@ -218,8 +270,14 @@ impl Builder<'_> {
             (i.ixz, "ixz"),
             (i.iyz, "iyz"),
         ] {
-            if !v.is_finite() {
-                return Err(self.bad("inertial", &link.name, f, v, "a finite number"));
+            if !(v.is_finite() && v.abs() <= MAX_INERTIA) {
+                return Err(self.bad(
+                    "inertial",
+                    &link.name,
+                    f,
+                    v,
+                    "a finite number within ±1e6 kg·m²",
+                ));
             }
         }
         for (v, f) in [(i.ixx, "ixx"), (i.iyy, "iyy"), (i.izz, "izz")] {

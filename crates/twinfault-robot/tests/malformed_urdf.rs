@@ -162,3 +162,39 @@ fn missing_file_is_an_io_error() {
     let e = RobotModel::from_urdf_file("/nonexistent/robot.urdf", &spec()).unwrap_err();
     assert!(e.to_string().contains("/nonexistent/robot.urdf"));
 }
+
+/// Regression (found by `tests/fuzz_urdf.rs`): a link nested thousands of levels deep overflowed
+/// the stack inside urdf-rs's XML deserializer and aborted the process. Now refused before
+/// parsing, with the line of the first element past the limit.
+#[test]
+fn deeply_nested_elements_are_refused_not_a_stack_overflow() {
+    let deep = "<link name=\"n\">".repeat(5000) + &"</link>".repeat(5000);
+    let urdf = GOOD.replacen("</robot>", &format!("{deep}\n</robot>"), 1);
+    let line = GOOD.lines().count();
+    contains_all(
+        &err(&urdf, &spec()),
+        &[&format!("bad.urdf:{line}:"), "more than 64 levels"],
+    );
+    // Sixty-odd levels are still left to urdf-rs and the validation.
+    let shallow = "<link name=\"n\">".repeat(60) + &"</link>".repeat(60);
+    let urdf = GOOD.replacen("</robot>", &format!("{shallow}\n</robot>"), 1);
+    if let Err(e) = RobotModel::from_urdf_str(&urdf, Path::new("bad.urdf"), &spec()) {
+        assert!(!e.to_string().contains("levels"), "{e}");
+    }
+}
+
+/// Regression (found by `tests/fuzz_urdf.rs`): origins of 1e308 m passed the finiteness check,
+/// and the forward kinematics of the accepted model came out as `[NaN, -inf, inf]`.
+#[test]
+fn huge_but_finite_values_are_refused() {
+    let urdf = GOOD.replacen("xyz=\"0 0 0.028505\"", "xyz=\"0 0 1e308\"", 1);
+    assert_ne!(urdf, GOOD);
+    contains_all(
+        &err(&urdf, &spec()),
+        &["<origin>", "xyz[2] = 1e308", "within ±1000 m"],
+    );
+    let urdf = GOOD.replacen("value=\"0.063838\"", "value=\"1e300\"", 1);
+    contains_all(&err(&urdf, &spec()), &["mass = 1e300", "at most 1e6 kg"]);
+    let urdf = GOOD.replacen("ixx=\"2.8951E-05\"", "ixx=\"1e308\"", 1);
+    contains_all(&err(&urdf, &spec()), &["ixx = 1e308", "±1e6"]);
+}

@@ -13,6 +13,7 @@ use crate::classifier::config::{ClassifierConfig, Pooling};
 use crate::classifier::data::{Standardization, feature_dim};
 use crate::error::LearnError;
 use crate::lstm::{LstmCell, linear};
+use crate::saved;
 use crate::surrogate::model::{read_json, write_json};
 
 /// Stacked LSTM layers and a linear head on the pooled last-layer hidden states.
@@ -181,10 +182,28 @@ impl Classifier {
 
     /// Reads a directory written by [`save`](Self::save).
     pub fn load(dir: &Path) -> Result<Self, LearnError> {
-        let stats: Standardization = read_json(&dir.join(STANDARDIZATION_FILE))?;
-        let config: ClassifierConfig = read_json(&dir.join(CONFIG_FILE))?;
-        config.check()?;
-        let meta: Meta = read_json(&dir.join(META_FILE))?;
+        let stats_path = dir.join(STANDARDIZATION_FILE);
+        let stats: Standardization = read_json(&stats_path)?;
+        saved::check_diagnosed(&stats_path, stats.diagnosed)?;
+        let dim = feature_dim(stats.diagnosed);
+        saved::check_moments(&stats_path, "features", &stats.mean, &stats.sd, dim)?;
+        let config_path = dir.join(CONFIG_FILE);
+        let config: ClassifierConfig = read_json(&config_path)?;
+        config
+            .check()
+            .map_err(|e| saved::invalid(&config_path, e.to_string()))?;
+        let meta_path = dir.join(META_FILE);
+        let meta: Meta = read_json(&meta_path)?;
+        if !(1..=saved::MAX_CLASSES).contains(&meta.classes) {
+            return Err(saved::invalid(
+                &meta_path,
+                format!(
+                    "`classes` = {}, expected 1..={}",
+                    meta.classes,
+                    saved::MAX_CLASSES
+                ),
+            ));
+        }
         let path = dir.join(MODEL_FILE);
         let record = burn::store::ModuleRecord::load(&path).map_err(|e| LearnError::Record {
             path: path.clone(),
@@ -202,9 +221,10 @@ impl Classifier {
         let net = skeleton
             .try_load_record(record)
             .map_err(|e| LearnError::Record {
-                path,
+                path: path.clone(),
                 message: e.to_string(),
             })?;
+        saved::check_weights(&path, &net)?;
         Ok(Self {
             net,
             stats,

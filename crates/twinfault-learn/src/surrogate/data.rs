@@ -86,6 +86,23 @@ pub struct Normalization {
 }
 
 impl Normalization {
+    /// Checks statistics read from `path`: a motor count in range and, for each of the four
+    /// moments, one finite mean and one positive finite deviation per component.
+    pub(crate) fn check_saved(&self, path: &std::path::Path) -> Result<(), crate::LearnError> {
+        use crate::saved::{check_diagnosed, check_moments};
+        check_diagnosed(path, self.diagnosed)?;
+        let (n, m) = (state_dim(self.diagnosed), self.diagnosed);
+        for (what, moments, dim) in [
+            ("state", &self.state, n),
+            ("command", &self.command, m),
+            ("increment", &self.increment, n),
+            ("tracking", &self.tracking, m),
+        ] {
+            check_moments(path, what, &moments.mean, &moments.sd, dim)?;
+        }
+        Ok(())
+    }
+
     /// Statistics over every step of `trajectories`.
     pub fn fit(trajectories: &[&Trajectory], diagnosed: usize) -> Self {
         let n = state_dim(diagnosed);

@@ -16,6 +16,7 @@ use rand::rngs::Xoshiro256PlusPlus;
 use crate::backend::inference_device;
 use crate::error::LearnError;
 use crate::lstm::{CellState, LstmCell, linear, to_vec_f32};
+use crate::saved;
 use crate::surrogate::config::{OutputMode, SurrogateConfig};
 use crate::surrogate::data::{Normalization, WindowBatch, state_dim};
 use crate::surrogate::inference::{ExportedLayer, Precision, StepParts, SurrogateStep};
@@ -292,9 +293,14 @@ impl Surrogate {
 
     /// Reads a directory written by [`save`](Self::save).
     pub fn load(dir: &Path) -> Result<Self, LearnError> {
-        let norm: Normalization = read_json(&dir.join(NORMALIZATION_FILE))?;
-        let config: SurrogateConfig = read_json(&dir.join(CONFIG_FILE))?;
-        config.check()?;
+        let norm_path = dir.join(NORMALIZATION_FILE);
+        let norm: Normalization = read_json(&norm_path)?;
+        norm.check_saved(&norm_path)?;
+        let config_path = dir.join(CONFIG_FILE);
+        let config: SurrogateConfig = read_json(&config_path)?;
+        config
+            .check()
+            .map_err(|e| saved::invalid(&config_path, e.to_string()))?;
         let path = dir.join(MODEL_FILE);
         let record = burn::store::ModuleRecord::load(&path).map_err(|e| LearnError::Record {
             path: path.clone(),
@@ -314,9 +320,10 @@ impl Surrogate {
         let net = skeleton
             .try_load_record(record)
             .map_err(|e| LearnError::Record {
-                path,
+                path: path.clone(),
                 message: e.to_string(),
             })?;
+        saved::check_weights(&path, &net)?;
         Ok(Self { net, norm, config })
     }
 

@@ -1,1 +1,2 @@
+pub mod saved;
 pub mod synthetic;
