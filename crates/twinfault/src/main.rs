@@ -193,7 +193,30 @@ enum Command {
     },
 }
 
+/// Exit status after Ctrl-C or SIGTERM: 128 + SIGINT, as shells report an interrupted command.
+const INTERRUPTED: i32 = 130;
+
 fn main() {
+    // Ctrl-C (and SIGTERM, what `kill` and a batch scheduler send) ends the run at once: the
+    // stages and files already finished stay, the ones being written are removed, and a rerun
+    // resumes from the last complete stage.
+    let handler = ctrlc::set_handler(|| {
+        let removed = twinfault_data::abandon_staged();
+        twinfault_data::log::event(
+            "interrupted",
+            &format!(
+                "interrupted: stopped; finished stages are kept, {removed} unfinished output(s) \
+                 removed; rerun the same command to resume from the last complete stage"
+            ),
+            &[("removed", serde_json::Value::from(removed))],
+        );
+        std::process::exit(INTERRUPTED);
+    });
+    if let Err(e) = handler {
+        eprintln!(
+            "warning: cannot catch Ctrl-C ({e}); an interrupted run may leave unfinished outputs behind (a rerun ignores and removes them)"
+        );
+    }
     if let Err(e) = real_main() {
         eprintln!("error: {e:#}");
         std::process::exit(1);
