@@ -42,14 +42,7 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
     let m: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(m["experiment"], "smoke");
     // A first run computes every stage, and says so.
-    for stage in [
-        "generate",
-        "import",
-        "surrogate",
-        "classifier",
-        "calibrate",
-        "evaluate",
-    ] {
+    for stage in twinfault_experiments::Stage::NAMES {
         assert_eq!(
             m["stage_cached"][stage], false,
             "{stage}: {}",

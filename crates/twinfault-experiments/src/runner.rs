@@ -53,7 +53,7 @@ impl Stage {
     ];
 
     /// The stage's name on the command line and in the cache.
-    pub fn name(&self) -> &'static str {
+    pub const fn name(&self) -> &'static str {
         match self {
             Stage::Generate => "generate",
             Stage::Import => "import",
@@ -63,6 +63,17 @@ impl Stage {
             Stage::Evaluate => "evaluate",
         }
     }
+
+    /// The names of [`Stage::ALL`], in order.
+    pub const NAMES: [&'static str; 6] = {
+        let mut names = [""; 6];
+        let mut i = 0;
+        while i < 6 {
+            names[i] = Stage::ALL[i].name();
+            i += 1;
+        }
+        names
+    };
 
     /// Parses [`Stage::name`].
     pub fn from_name(s: &str) -> Option<Stage> {
