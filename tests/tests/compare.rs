@@ -18,6 +18,7 @@ fn row(set: &str, method: &str, id: u32, truth: &str, predicted: &str) -> Predic
         detection_s: None,
         onset_estimate_s: None,
         true_onset_s: None,
+        flag: String::new(),
     }
 }
 

@@ -6,7 +6,7 @@ use twinfault_data::{Dataset, Trajectory};
 use twinfault_learn::{Precision, Surrogate};
 
 use crate::error::ExperimentError;
-use crate::evaluate::{SurrogateInput, mode_label, run_bank};
+use crate::evaluate::{SurrogateInput, UNDECIDED, mode_label, numerical_flag, run_bank};
 use crate::models::SurrogateModel;
 use crate::runner::{BANK_FILE, BankModels, SURROGATE_DIR};
 
@@ -27,6 +27,8 @@ pub struct DiagnosisRow {
     pub onset_estimate_s: Option<f64>,
     /// Mode probability per observer.
     pub probabilities: Vec<f64>,
+    /// What failed numerically, if anything (see [`crate::evaluate::numerical_flag`]).
+    pub flag: String,
 }
 
 /// Which of the trained surrogate banks diagnoses.
@@ -109,11 +111,16 @@ pub fn diagnose(
             DiagnosisRow {
                 trajectory: tr.id,
                 true_label: has_labels.then(|| name(tr.label)),
-                predicted_label: name(d.predicted_mode().map_or(0, |mode| mode_label(mode, m))),
+                predicted_label: if d.is_undecided() {
+                    UNDECIDED.to_string()
+                } else {
+                    name(d.predicted_mode().map_or(0, |mode| mode_label(mode, m)))
+                },
                 rmse: d.rmse.clone(),
                 detection_s: d.detection_step.map(|s| (s + 1) as f64 * dt),
                 onset_estimate_s: d.onset_estimate.map(|s| (s + 1) as f64 * dt),
                 probabilities: d.probabilities.clone(),
+                flag: numerical_flag(&d, m, &name, dt),
             }
         })
         .collect();
@@ -130,7 +137,7 @@ pub fn diagnosis_csv(observers: &[String], rows: &[DiagnosisRow]) -> String {
     for o in observers {
         s.push_str(&format!(",p_{o}"));
     }
-    s.push('\n');
+    s.push_str(",flag\n");
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.2}"));
     for r in rows {
         s.push_str(&format!(
@@ -150,7 +157,7 @@ pub fn diagnosis_csv(observers: &[String], rows: &[DiagnosisRow]) -> String {
         for p in &r.probabilities {
             s.push_str(&format!(",{p:.4}"));
         }
-        s.push('\n');
+        s.push_str(&format!(",{}\n", r.flag.replace(',', ";")));
     }
     s
 }

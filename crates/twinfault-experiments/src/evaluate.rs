@@ -264,7 +264,12 @@ pub fn bank_predictions(
         let d = &v.diagnosis;
         let predicted = predicted_label(d, diagnosed);
         let t = labels.iter().position(|&l| l == tr.label);
-        let p = labels.iter().position(|&l| l == predicted);
+        // A label with no finite score behind it is no diagnosis: it is reported `undecided`
+        // and counted wrong, never passed off as the mode the rule fell back to.
+        let p = labels
+            .iter()
+            .position(|&l| l == predicted)
+            .filter(|_| !d.is_undecided());
         if let (Some(t), Some(p)) = (t, p) {
             pairs.push((t, p));
         } else if let Some(t) = t {
@@ -278,15 +283,67 @@ pub fn bank_predictions(
             method: method.to_string(),
             trajectory: tr.id,
             true_label: label_names(tr.label),
-            predicted_label: label_names(predicted),
+            predicted_label: if d.is_undecided() {
+                UNDECIDED.to_string()
+            } else {
+                label_names(predicted)
+            },
             rmse: d.rmse.clone(),
             probabilities: d.probabilities.clone(),
             detection_s: d.detection_step.map(time),
             onset_estimate_s: d.onset_estimate.map(time),
             true_onset_s: tr.fault_onset_s,
+            flag: numerical_flag(d, diagnosed, label_names, dt),
         });
     }
     (pairs, rows)
+}
+
+/// The predicted label of a diagnosis with no finite score behind it
+/// ([`Diagnosis::is_undecided`]).
+pub const UNDECIDED: &str = "undecided";
+
+/// The `flag` of a prediction: which observers failed numerically and when (times of the
+/// trajectory, as in the other columns), and `undecided` when the label has no number behind
+/// it. Empty for a sound diagnosis.
+pub fn numerical_flag(
+    d: &Diagnosis,
+    diagnosed: usize,
+    label_names: &dyn Fn(u8) -> String,
+    dt: f64,
+) -> String {
+    let mut parts: Vec<String> = d
+        .failed_observers()
+        .map(|(mode, step, why)| {
+            format!(
+                "{} observer failed at {:.2} s ({why})",
+                label_names(mode_label(mode, diagnosed)),
+                (step + 1) as f64 * dt
+            )
+        })
+        .collect();
+    if d.is_undecided() {
+        parts.push(format!(
+            "{UNDECIDED}: no observer the decision rule could pick has a finite score"
+        ));
+    }
+    parts.join("; ")
+}
+
+/// Records in `metrics` how many of its `rows` carry a numerical flag and how many of those
+/// are `undecided` (nothing is added when none is flagged).
+pub fn count_flags(metrics: &mut MethodMetrics, rows: &[Prediction]) {
+    let flagged = rows.iter().filter(|r| !r.flag.is_empty()).count();
+    if flagged > 0 {
+        let undecided = rows
+            .iter()
+            .filter(|r| r.predicted_label == UNDECIDED)
+            .count();
+        metrics.extra.insert(
+            "numerical_flags".into(),
+            serde_json::json!({ "flagged": flagged, "undecided": undecided }),
+        );
+    }
 }
 
 /// Metrics from (true, predicted) pairs where a predicted index may be out of range (wrong).

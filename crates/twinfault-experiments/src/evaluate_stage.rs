@@ -13,9 +13,9 @@ use crate::config::Experiment;
 use crate::datasets::{real_conditions, split};
 use crate::error::ExperimentError;
 use crate::evaluate::{
-    PhysicsInput, SurrogateInput, bank_predictions, detection_trace, metrics_from_pairs,
-    mode_label, observer_trace, online_stats, onset_stats, onset_step, run_bank,
-    run_bank_with_onsets,
+    PhysicsInput, SurrogateInput, UNDECIDED, bank_predictions, count_flags, detection_trace,
+    metrics_from_pairs, mode_label, observer_trace, online_stats, onset_stats, onset_step,
+    run_bank, run_bank_with_onsets,
 };
 use crate::fidelity::fidelity;
 use crate::models::{PhysicsModel, SurrogateModel};
@@ -140,6 +140,7 @@ pub(crate) fn evaluate_all(
                 &verdicts,
             );
             let mut metrics = metrics_from_pairs(&pairs, labels.len(), secs);
+            count_flags(&mut metrics, &rows);
             metrics.extra.insert(
                 "onset".into(),
                 serde_json::to_value(onset_stats(&rows)).expect("serializable"),
@@ -223,6 +224,7 @@ pub(crate) fn evaluate_all(
                 &verdicts,
             );
             let mut metrics = metrics_from_pairs(&pairs, labels.len(), secs);
+            count_flags(&mut metrics, &rows);
             metrics.extra.insert(
                 "evaluated_trajectories".into(),
                 serde_json::json!(chosen.len()),
@@ -255,11 +257,14 @@ pub(crate) fn evaluate_all(
                     .iter()
                     .position(|&l| l == tr.label)
                     .expect("set labels");
+                // Non-finite class probabilities carry no decision: `undecided`, counted wrong.
+                let undecided = probs.iter().any(|p| !p.is_finite());
                 pairs.push((
                     t,
                     labels
                         .iter()
                         .position(|&l| l == *label)
+                        .filter(|_| !undecided)
                         .unwrap_or(usize::MAX),
                 ));
                 predictions.push(Prediction {
@@ -267,15 +272,26 @@ pub(crate) fn evaluate_all(
                     method: method::LSTM_CLASSIFIER.into(),
                     trajectory: tr.id,
                     true_label: names(tr.label),
-                    predicted_label: names(*label),
+                    predicted_label: if undecided {
+                        UNDECIDED.to_string()
+                    } else {
+                        names(*label)
+                    },
                     rmse: Vec::new(),
                     probabilities: probs.clone(),
                     detection_s: None,
                     onset_estimate_s: None,
                     true_onset_s: tr.fault_onset_s,
+                    flag: if undecided {
+                        format!("{UNDECIDED}: non-finite class probabilities")
+                    } else {
+                        String::new()
+                    },
                 });
             }
+            let first = predictions.len() - owned.len();
             let mut metrics = metrics_from_pairs(&pairs, labels.len(), secs);
+            count_flags(&mut metrics, &predictions[first..]);
             let per_seed: Vec<f64> = meta
                 .test_counts
                 .iter()

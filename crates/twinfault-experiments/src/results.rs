@@ -174,6 +174,12 @@ pub struct Prediction {
     pub onset_estimate_s: Option<f64>,
     /// True onset (s), if the trajectory has a fault.
     pub true_onset_s: Option<f64>,
+    /// What went wrong numerically, if anything: the observers that failed (a non-finite model
+    /// output, a covariance no longer positive definite) and when, and whether the label is
+    /// `undecided` because no observer the rule could pick gave a finite score. Empty when
+    /// the diagnosis is sound.
+    #[serde(default)]
+    pub flag: String,
 }
 
 /// One row of `timing.csv`.
@@ -340,11 +346,11 @@ fn join(v: &[f64], digits: usize) -> String {
 /// `predictions.csv`: vectors are `;`-separated inside their column.
 pub fn predictions_csv(rows: &[Prediction]) -> String {
     let mut s = String::from(
-        "set,method,trajectory,true_label,predicted_label,correct,rmse_m,probabilities,detection_s,onset_estimate_s,true_onset_s\n",
+        "set,method,trajectory,true_label,predicted_label,correct,rmse_m,probabilities,detection_s,onset_estimate_s,true_onset_s,flag\n",
     );
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.set,
             r.method,
             r.trajectory,
@@ -356,6 +362,7 @@ pub fn predictions_csv(rows: &[Prediction]) -> String {
             fmt_opt(r.detection_s),
             fmt_opt(r.onset_estimate_s),
             fmt_opt(r.true_onset_s),
+            r.flag.replace(',', ";"),
         ));
     }
     s
@@ -391,8 +398,15 @@ pub fn parse_predictions_csv(text: &str, path: &Path) -> Result<Vec<Prediction>,
     for (i, line) in text.lines().enumerate().skip(1) {
         let n = i + 1;
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 11 {
-            return Err(bad(n, format!("{} fields where 11 were expected", f.len())));
+        // Files written before the `flag` column have 11 fields.
+        if !(f.len() == 11 || f.len() == 12) {
+            return Err(bad(
+                n,
+                format!(
+                    "{} fields where 12 (11 without `flag`) were expected",
+                    f.len()
+                ),
+            ));
         }
         out.push(Prediction {
             set: f[0].into(),
@@ -407,6 +421,7 @@ pub fn parse_predictions_csv(text: &str, path: &Path) -> Result<Vec<Prediction>,
             detection_s: opt(f[8], n)?,
             onset_estimate_s: opt(f[9], n)?,
             true_onset_s: opt(f[10], n)?,
+            flag: f.get(11).map_or_else(String::new, |s| (*s).to_string()),
         });
     }
     Ok(out)
@@ -522,9 +537,15 @@ mod tests {
             detection_s: Some(0.75),
             onset_estimate_s: None,
             true_onset_s: None,
+            flag: "motor_2_stuck diverged at 1.25 s".into(),
         }];
         let back = parse_predictions_csv(&predictions_csv(&rows), Path::new("p.csv")).unwrap();
         assert_eq!(back, rows);
+        // A file from before the `flag` column still reads, with no flags.
+        let old = "h\ntwin_test,m,3,healthy,healthy,1,0.1;0.2,0.5;0.5,,,\n";
+        let back = parse_predictions_csv(old, Path::new("p.csv")).unwrap();
+        assert_eq!(back[0].flag, "");
+        assert_eq!(back[0].rmse, vec![0.1, 0.2]);
         let err = parse_predictions_csv("h\n1,2\n", Path::new("p.csv")).unwrap_err();
         assert!(err.to_string().contains("line 2"));
     }

@@ -507,6 +507,9 @@ pub struct Diagnosis {
     pub hold_values: Vec<Option<f64>>,
     /// Per observer, the step where it failed numerically, if it did.
     pub diverged: Vec<Option<usize>>,
+    /// Per observer, why it failed numerically (the filter's error), if it did.
+    #[serde(default)]
+    pub failures: Vec<Option<String>>,
     /// The nominal observer's statistics (for calibration).
     pub nominal: NominalStatistics,
     /// Number of steps.
@@ -550,6 +553,38 @@ impl Diagnosis {
             .iter()
             .map(|means| score.trimmed(means.clone()))
             .collect())
+    }
+
+    /// Whether observer `index`'s decision has no number behind it: the observer failed
+    /// numerically (a non-finite prediction or Jacobian from the model, a covariance no longer
+    /// positive definite) or its score is not finite. When this holds for the predicted
+    /// observer, every observer the rule could pick failed, or the rule fell back to the
+    /// nominal mode although the nominal observer itself failed: the label is not a diagnosis.
+    pub fn is_unsupported(&self, index: usize) -> bool {
+        let diverged = self.diverged.get(index).is_some_and(Option::is_some);
+        let finite = self.score.get(index).is_some_and(|s| s.is_finite());
+        diverged || !finite
+    }
+
+    /// Whether the predicted label has no number behind it ([`Diagnosis::is_unsupported`]).
+    pub fn is_undecided(&self) -> bool {
+        self.is_unsupported(self.predicted)
+    }
+
+    /// The observers that failed numerically: mode, step, and why (the filter's error).
+    pub fn failed_observers(&self) -> impl Iterator<Item = (Mode, usize, &str)> + '_ {
+        self.modes
+            .iter()
+            .zip(&self.diverged)
+            .enumerate()
+            .filter_map(|(i, (&m, d))| {
+                let why = self
+                    .failures
+                    .get(i)
+                    .and_then(|f| f.as_deref())
+                    .unwrap_or("failed");
+                d.map(|k| (m, k, why))
+            })
     }
 
     /// The predicted mode (`None` only for an inconsistent hand-made diagnosis).
@@ -596,6 +631,8 @@ pub(crate) struct Observer<Mem> {
     pub(crate) ll: Vec<f64>,
     trace_s: f64,
     diverged: Option<usize>,
+    /// Why the observer failed, when `diverged` is set.
+    failure: Option<String>,
     /// First held step of a plain stuck observer; `usize::MAX` while not scheduled.
     onset: usize,
     hold: Option<f64>,
@@ -855,6 +892,7 @@ impl<M: DynamicsModel> Engine<M> {
                 ll: Vec::new(),
                 trace_s: f64::NAN,
                 diverged: None,
+                failure: None,
                 onset: usize::MAX,
                 hold: None,
                 trace_z: Vec::new(),
@@ -920,6 +958,7 @@ impl<M: DynamicsModel> Engine<M> {
             o.trace_z.clear();
             o.trace_x.clear();
             o.diverged = None;
+            o.failure = None;
             o.hold = None;
             o.trace_s = f64::NAN;
             o.onset = if matches!(o.mode, Mode::Stuck { .. }) {
@@ -1044,8 +1083,9 @@ impl<M: DynamicsModel> Engine<M> {
             self.slots[i].clear();
             match r {
                 Ok(s) => Some(s),
-                Err(_) => {
+                Err(e) => {
                     o.diverged = Some(k);
+                    o.failure = Some(e.to_string());
                     None
                 }
             }
@@ -1161,9 +1201,9 @@ impl<M: DynamicsModel> Engine<M> {
     /// steps `0..onset`: before its onset it computes exactly what the nominal one did.
     fn start_from_nominal(&mut self, i: usize, onset: usize) {
         let nominal = self.cfg.nominal;
-        let (done, diverged) = {
+        let (done, diverged, failure) = {
             let nom = &self.obs[nominal];
-            (nom.sq.len(), nom.diverged)
+            (nom.sq.len(), nom.diverged, nom.failure.clone())
         };
         // Steps the history can replace: those the nominal observer has run and kept.
         let shared = match diverged {
@@ -1188,7 +1228,10 @@ impl<M: DynamicsModel> Engine<M> {
             o.trace_x.extend_from_slice(&nom.trace_x[..shared * n]);
         }
         match diverged {
-            Some(d) if d < shared => o.diverged = Some(d),
+            Some(d) if d < shared => {
+                o.diverged = Some(d);
+                o.failure = failure;
+            }
             _ => {
                 let n = nom.core.dims().0;
                 let k = shared - 1;
@@ -1374,6 +1417,7 @@ impl<M: DynamicsModel> Engine<M> {
             probability_history: history,
             hold_values: visible.iter().map(|o| o.hold).collect(),
             diverged: visible.iter().map(|o| o.diverged).collect(),
+            failures: visible.iter().map(|o| o.failure.clone()).collect(),
             nominal: self.nominal_statistics(),
             steps,
             trace,

@@ -93,6 +93,7 @@ fn predictions() -> Vec<Prediction> {
                     detection_s: (t > 0).then_some(0.7),
                     onset_estimate_s: (t > 0).then_some(0.55),
                     true_onset_s: (t > 0).then_some(0.5),
+                    flag: String::new(),
                 });
             }
         }
