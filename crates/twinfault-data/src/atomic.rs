@@ -79,6 +79,53 @@ pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     Ok(())
 }
 
+/// An exclusive lock on a file beside a target, held until dropped, so that processes sharing
+/// a folder (two runs on one machine, array jobs on a cluster's shared disk) take turns. The
+/// operating system releases it when its process ends, killed or not, so a dead holder never
+/// blocks anyone. On a filesystem without locks the lock is a no-op (and says so in
+/// [`TargetLock::held`]).
+#[derive(Debug)]
+pub struct TargetLock {
+    file: Option<fs::File>,
+}
+
+impl TargetLock {
+    /// Whether the lock is really held (false on a filesystem without locks).
+    pub fn held(&self) -> bool {
+        self.file.is_some()
+    }
+}
+
+/// Takes the lock `.NAME.SUFFIX` beside `target`, calling `on_wait` once first if another
+/// process holds it (then it waits for it).
+pub fn lock_beside(
+    target: &Path,
+    suffix: &str,
+    on_wait: impl FnOnce(&Path),
+) -> Result<TargetLock, DataError> {
+    let (parent, name) = beside(target)?;
+    let path = parent.join(format!(".{name}.{suffix}"));
+    let file = fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| DataError::io(&path, "cannot open the lock file", e))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(fs::TryLockError::WouldBlock) => {
+            on_wait(&path);
+            file.lock()
+                .map_err(|e| DataError::io(&path, "cannot lock", e))?;
+        }
+        Err(fs::TryLockError::Error(e)) if e.kind() == std::io::ErrorKind::Unsupported => {
+            return Ok(TargetLock { file: None });
+        }
+        Err(fs::TryLockError::Error(e)) => return Err(DataError::io(&path, "cannot lock", e)),
+    }
+    Ok(TargetLock { file: Some(file) })
+}
+
 /// `HOST-PID`, the part of a staging name that says whose it is; `None` where the host name is
 /// unknown (then nothing is swept, since a folder's owner cannot be told apart).
 fn owner_tag(pid: u32) -> Option<String> {
@@ -128,13 +175,7 @@ pub struct StagedDir {
 impl StagedDir {
     /// Starts a staging directory beside `target` (same filesystem, so the final rename is atomic).
     pub fn new(target: &Path) -> Result<Self, DataError> {
-        let parent = parent_dir(target);
-        fs::create_dir_all(&parent)
-            .map_err(|e| DataError::io(&parent, "cannot create directory", e))?;
-        let name = target
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "out".into());
+        let (parent, name) = beside(target)?;
         sweep_stale(&parent, &name);
         let owner = owner_tag(std::process::id()).unwrap_or_else(|| "unknown".into());
         let mut list = live();
@@ -158,6 +199,9 @@ impl StagedDir {
     /// Replaces `target` by the staged directory. An existing `target` is moved aside first and
     /// removed after the rename.
     pub fn commit(mut self) -> Result<PathBuf, DataError> {
+        // Another process committing the same target waits for this one (and this one for it):
+        // two renames onto one name at once could fail or move the other's output away.
+        let _turn = lock_beside(&self.target, "commit-lock", |_| {})?;
         // Held across the renames: a stop request waits for them, then finds nothing to remove.
         let mut list = live();
         let tmp = self.tmp.take().expect("not committed yet").keep();
@@ -193,6 +237,19 @@ impl Drop for StagedDir {
     }
 }
 
+/// The folder `target` lies in (created if missing) and its file name, for the staging folders
+/// and locks kept beside it.
+fn beside(target: &Path) -> Result<(PathBuf, String), DataError> {
+    let parent = parent_dir(target);
+    fs::create_dir_all(&parent)
+        .map_err(|e| DataError::io(&parent, "cannot create directory", e))?;
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    Ok((parent, name))
+}
+
 fn parent_dir(path: &Path) -> PathBuf {
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -223,7 +280,13 @@ mod tests {
         fs::write(staged.path().join("b.txt"), "3").unwrap();
         staged.commit().unwrap();
         assert!(!target.join("a.txt").exists() && target.join("b.txt").exists());
-        assert_eq!(fs::read_dir(root.path()).unwrap().count(), 1);
+        // The target and the (empty, reusable) lock file that orders commits onto it.
+        let mut names: Vec<String> = fs::read_dir(root.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(names, [".out.commit-lock", "out"]);
     }
 
     #[test]

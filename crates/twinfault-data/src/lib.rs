@@ -14,7 +14,7 @@ mod summary;
 mod trajectory;
 
 pub use armpi::{GlitchPolicy, RecordingLayout, import_armpi};
-pub use atomic::{StagedDir, abandon_staged, write_file_atomic};
+pub use atomic::{StagedDir, TargetLock, abandon_staged, lock_beside, write_file_atomic};
 pub use dataset_dir::{MANIFEST_FILE, TRAJECTORIES_FILE};
 pub use error::DataError;
 pub use summary::{LabelSummary, Summary};

@@ -1,12 +1,14 @@
 //! Cached stages: each stage's output lives in `runs/NAME/cache/STAGE-KEY/`, where KEY hashes
 //! exactly the configuration the stage depends on (and the keys of the stages it reads), so a
-//! rerun skips what is done and a changed option redoes only what it affects.
+//! rerun skips what is done and a changed option redoes only what it affects. Processes that
+//! share the folder compute each stage once: the first takes the stage's lock
+//! (`.STAGE-KEY.lock`), the others wait for it and reuse its output.
 
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 use sha2::{Digest, Sha256};
-use twinfault_data::StagedDir;
+use twinfault_data::{StagedDir, lock_beside};
 
 use crate::error::ExperimentError;
 
@@ -70,6 +72,21 @@ impl Cache {
         if !force && dir.join(COMPLETE).exists() {
             return Ok((dir, StageOutcome::Cached));
         }
+        // One process computes a stage; others that need it wait, then take its output. A
+        // killed holder's lock goes with its process, and its staging folder is never read.
+        let _lock = lock_beside(&dir, "lock", |path| {
+            twinfault_data::log::event(
+                "waiting",
+                &format!(
+                    "{stage}: another process is computing it; waiting for it (lock {})",
+                    path.display()
+                ),
+                &[("stage", serde_json::Value::from(stage))],
+            );
+        })?;
+        if !force && dir.join(COMPLETE).exists() {
+            return Ok((dir, StageOutcome::Cached));
+        }
         let staged = StagedDir::new(&dir)?;
         compute(staged.path())?;
         let marker = staged.path().join(COMPLETE);
@@ -112,5 +129,38 @@ mod tests {
         assert!(err.is_err() && !cache.dir("t", "k").exists());
         let (_, outcome) = cache.run("s", "k", true, |_| Ok(())).unwrap();
         assert_eq!(outcome, StageOutcome::Computed);
+    }
+
+    #[test]
+    fn racing_runs_of_one_stage_compute_it_once() {
+        // Each thread opens the lock file itself, so they contend as processes do.
+        let tmp = tempfile::tempdir().unwrap();
+        let computed = std::sync::atomic::AtomicUsize::new(0);
+        let outcomes: Vec<StageOutcome> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..4)
+                .map(|_| {
+                    scope.spawn(|| {
+                        let cache = Cache::new(tmp.path());
+                        let (dir, outcome) = cache
+                            .run("s", "k", false, |d| {
+                                computed.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                                std::thread::sleep(std::time::Duration::from_millis(200));
+                                std::fs::write(d.join("x"), "1")
+                                    .map_err(|e| ExperimentError::io(d, "w", e))
+                            })
+                            .unwrap();
+                        assert!(dir.join("x").exists());
+                        outcome
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        assert_eq!(computed.into_inner(), 1);
+        let fresh = outcomes
+            .iter()
+            .filter(|&&o| o == StageOutcome::Computed)
+            .count();
+        assert_eq!(fresh, 1, "{outcomes:?}");
     }
 }
