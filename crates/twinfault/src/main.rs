@@ -52,8 +52,8 @@ enum Command {
         config: PathBuf,
         /// Redo a stage (and the ones after it) even if cached: generate, import, surrogate,
         /// classifier, calibrate, evaluate. May be repeated.
-        #[arg(long, value_name = "STAGE")]
-        force: Vec<String>,
+        #[arg(long, value_name = "STAGE", value_parser = parse_stage)]
+        force: Vec<Stage>,
         /// Override a configuration value before it is checked, in TOML syntax (a bare word is a
         /// string), e.g. `--set bank.q_scale=2.0 --set classifier.seeds=[1,2]`. May be repeated.
         #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -105,9 +105,10 @@ enum Command {
         /// Glitch readings: `drop` them before interpolating, or `group` (the group's processing).
         #[arg(long, default_value = "drop")]
         glitches: GlitchPolicy,
-        /// The robot's URDF.
-        #[arg(long, default_value = "robots/armpi_fpv/armpi_fpv.urdf")]
-        urdf: PathBuf,
+        /// The robot's URDF [default: robots/armpi_fpv/armpi_fpv.urdf, under the working
+        /// directory, else under the source tree this binary was built from].
+        #[arg(long)]
+        urdf: Option<PathBuf>,
     },
     /// Diagnose every trajectory of a dataset with trained models.
     Diagnose {
@@ -275,6 +276,7 @@ fn real_main() -> Result<()> {
                 actuated: (1..=5).map(|j| format!("joint{j}")).collect(),
                 end_effector: "gripper_base".into(),
             };
+            let urdf = urdf.unwrap_or_else(default_armpi_urdf);
             let robot = RobotModel::from_urdf_file(&urdf, &spec)?;
             let data = import_armpi(&recordings, &robot, &RecordingLayout::default(), glitches)?;
             data.write(&out)?;
@@ -350,29 +352,48 @@ fn real_main() -> Result<()> {
     }
 }
 
+/// `--force`'s stage names.
+fn parse_stage(name: &str) -> Result<Stage, String> {
+    Stage::from_name(name).ok_or_else(|| {
+        format!(
+            "unknown stage `{name}`; expected one of {}",
+            Stage::NAMES.join(", ")
+        )
+    })
+}
+
+/// The ArmPi FPV URDF shipped in `robots/`: under the working directory when run from the
+/// repository, else in the source tree the binary was built from (so `import-armpi` works from
+/// anywhere on the machine that built it).
+fn default_armpi_urdf() -> PathBuf {
+    let relative = Path::new("robots/armpi_fpv/armpi_fpv.urdf");
+    if relative.exists() {
+        return relative.to_path_buf();
+    }
+    let built_from = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(relative);
+    if built_from.exists() {
+        built_from
+    } else {
+        // Neither exists: the error names the path a user would expect.
+        relative.to_path_buf()
+    }
+}
+
 fn run(
     config: &Path,
-    force: &[String],
+    force: &[Stage],
     set: &[String],
     results_dir: PathBuf,
     runs_dir: PathBuf,
     quiet: bool,
 ) -> Result<()> {
     let exp = ExperimentConfig::load_with(config, set)?;
-    let mut stages = Vec::new();
-    for f in force {
-        match Stage::from_name(f) {
-            Some(s) => stages.push(s),
-            None => bail!(
-                "--force {f}: unknown stage; expected one of {}",
-                Stage::ALL.map(|s| s.name()).join(", ")
-            ),
-        }
-    }
     let opts = RunOptions {
         results_dir,
         runs_dir,
-        force: stages,
+        force: force.to_vec(),
         quiet,
     };
     let start = Instant::now();

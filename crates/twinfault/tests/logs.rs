@@ -1,17 +1,12 @@
 //! A run whose stderr is not a terminal logs every stage and every training epoch, as text or
 //! as JSON lines.
 
-use std::path::Path;
+mod common;
+
 use std::process::Command;
 
+use common::repo;
 use serde_json::Value;
-
-fn repo() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .and_then(Path::parent)
-        .expect("crates/twinfault lies two levels below the repository")
-}
 
 #[test]
 fn a_batch_run_logs_every_stage_as_json_lines() {
