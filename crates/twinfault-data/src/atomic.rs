@@ -82,18 +82,10 @@ pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
 /// An exclusive lock on a file beside a target, held until dropped, so that processes sharing
 /// a folder (two runs on one machine, array jobs on a cluster's shared disk) take turns. The
 /// operating system releases it when its process ends, killed or not, so a dead holder never
-/// blocks anyone. On a filesystem without locks the lock is a no-op (and says so in
-/// [`TargetLock::held`]).
+/// blocks anyone. On a filesystem without locks the lock is a no-op.
 #[derive(Debug)]
 pub struct TargetLock {
-    file: Option<fs::File>,
-}
-
-impl TargetLock {
-    /// Whether the lock is really held (false on a filesystem without locks).
-    pub fn held(&self) -> bool {
-        self.file.is_some()
-    }
+    _file: Option<fs::File>,
 }
 
 /// Takes the lock `.NAME.SUFFIX` beside `target`, calling `on_wait` once first if another
@@ -119,11 +111,11 @@ pub fn lock_beside(
                 .map_err(|e| DataError::io(&path, "cannot lock", e))?;
         }
         Err(fs::TryLockError::Error(e)) if e.kind() == std::io::ErrorKind::Unsupported => {
-            return Ok(TargetLock { file: None });
+            return Ok(TargetLock { _file: None });
         }
         Err(fs::TryLockError::Error(e)) => return Err(DataError::io(&path, "cannot lock", e)),
     }
-    Ok(TargetLock { file: Some(file) })
+    Ok(TargetLock { _file: Some(file) })
 }
 
 /// `HOST-PID`, the part of a staging name that says whose it is; `None` where the host name is

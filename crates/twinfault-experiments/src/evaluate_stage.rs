@@ -252,6 +252,7 @@ pub(crate) fn evaluate_all(
             let pred = cls.predict(&owned)?;
             let secs = start.elapsed().as_secs_f64() / owned.len().max(1) as f64;
             let mut pairs = Vec::new();
+            let mut rows = Vec::new();
             for (tr, (label, probs)) in owned.iter().zip(&pred) {
                 let t = labels
                     .iter()
@@ -267,7 +268,7 @@ pub(crate) fn evaluate_all(
                         .filter(|_| !undecided)
                         .unwrap_or(usize::MAX),
                 ));
-                predictions.push(Prediction {
+                rows.push(Prediction {
                     set: set.clone(),
                     method: method::LSTM_CLASSIFIER.into(),
                     trajectory: tr.id,
@@ -289,9 +290,9 @@ pub(crate) fn evaluate_all(
                     },
                 });
             }
-            let first = predictions.len() - owned.len();
             let mut metrics = metrics_from_pairs(&pairs, labels.len(), secs);
-            count_flags(&mut metrics, &predictions[first..]);
+            count_flags(&mut metrics, &rows);
+            predictions.extend(rows);
             let per_seed: Vec<f64> = meta
                 .test_counts
                 .iter()

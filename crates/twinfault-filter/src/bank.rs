@@ -577,13 +577,9 @@ impl Diagnosis {
             .iter()
             .zip(&self.diverged)
             .enumerate()
-            .filter_map(|(i, (&m, d))| {
-                let why = self
-                    .failures
-                    .get(i)
-                    .and_then(|f| f.as_deref())
-                    .unwrap_or("failed");
-                d.map(|k| (m, k, why))
+            .filter_map(|(i, (&m, &d))| {
+                let why = self.failures.get(i).and_then(|f| f.as_deref());
+                Some((m, d?, why.unwrap_or("failed")))
             })
     }
 
