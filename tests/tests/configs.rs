@@ -73,6 +73,21 @@ fn malformed_configs_are_refused_with_the_key_named() {
         (&with("colour = 3"), &["colour"]),
         (&with("[twin]\nsubsteps = 3"), &["substeps"]),
         (&with("[twin.servo]\nstifness = 3.0"), &["stifness"]),
+        // A sweep with nothing to sweep, a repeated point, or seeds of a disabled classifier.
+        (&with("[sweep]"), &["`sweep`", "surrogate_seed"]),
+        (
+            &with("[sweep]\nsurrogate_seed = [1, 2, 1]"),
+            &["sweep.surrogate_seed", "1 is listed twice"],
+        ),
+        (
+            &with("[sweep]\nxyz_std = [0.001, 0.001004]"),
+            &["sweep.xyz_std", "listed twice"],
+        ),
+        (
+            &with("[classifier]\nenabled = false\n[sweep]\nclassifier_seed = [1]"),
+            &["sweep.classifier_seed", "disabled"],
+        ),
+        (&with("[sweep]\nseeds = [1]"), &["seeds"]),
         // Out-of-range values name the key and the range.
         (
             &with("[twin.servo]\nstiffness = -1.0"),
@@ -203,4 +218,47 @@ fn no_hint_for_a_key_unlike_any_allowed_one() {
     let err = error_of(&with("[bank]\nbanana = 1"));
     assert!(err.contains("banana"), "{err}");
     assert!(!err.contains("did you mean"), "{err}");
+}
+
+#[test]
+fn sweep_points_are_named_and_ordered_noise_then_surrogate_then_classifier_seed() {
+    use twinfault_experiments::sweep::points;
+    let load = |name: &str| ExperimentConfig::load(&experiments_dir().join(name)).unwrap();
+    let noise = load("noise_sweep.toml");
+    let tags: Vec<String> = points(&noise, noise.config.sweep.as_ref().unwrap())
+        .into_iter()
+        .map(|p| p.tag)
+        .collect();
+    // The names the committed noise-sweep results use.
+    assert_eq!(
+        tags,
+        [
+            "noise_0.00mm",
+            "noise_0.50mm",
+            "noise_2.00mm",
+            "noise_5.00mm"
+        ]
+    );
+    let seeds = load("sweep_smoke.toml");
+    let pts = points(&seeds, seeds.config.sweep.as_ref().unwrap());
+    let tags: Vec<&str> = pts.iter().map(|p| p.tag.as_str()).collect();
+    assert_eq!(
+        tags,
+        [
+            "surrogate_seed_1-classifier_seed_1",
+            "surrogate_seed_1-classifier_seed_2",
+            "surrogate_seed_2-classifier_seed_1",
+            "surrogate_seed_2-classifier_seed_2",
+        ]
+    );
+    let p = &pts[2];
+    assert_eq!(p.exp.config.surrogate.seed, 2);
+    assert_eq!(p.exp.config.classifier.seeds, vec![1]);
+    assert_eq!(
+        p.exp.config.name,
+        "sweep_smoke-surrogate_seed_2-classifier_seed_1"
+    );
+    assert!(p.exp.config.sweep.is_none());
+    // Everything else is the base experiment's.
+    assert_eq!(p.exp.config.twin, seeds.config.twin);
 }

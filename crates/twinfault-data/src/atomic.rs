@@ -7,7 +7,6 @@
 //! with [`abandon_staged`] before it exits.
 
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard};
 
@@ -57,20 +56,33 @@ pub fn abandon_staged() -> usize {
 /// Writes `bytes` to `path` through a temporary file in the same directory and a rename, so that
 /// an interrupted write never leaves a truncated file behind.
 pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
+    write_atomic_with(path, |tmp| {
+        fs::write(tmp, bytes).map_err(|e| DataError::io(tmp, "cannot write", e))
+    })
+}
+
+/// Like [`write_file_atomic`], for a writer that creates its file itself: `write` fills a
+/// temporary file beside `path` (given by its path), which replaces `path` once `write` returns
+/// `Ok` and the data is on disk.
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), DataError>,
+) -> Result<(), DataError> {
     let dir = parent_dir(path);
     // The folder and the file are created and listed under the lock, so a stop request can
     // neither fall between the two nor see the folder recreated after its sweep.
     let mut list = live();
     fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, "cannot create directory", e))?;
-    let mut tmp = tempfile::NamedTempFile::new_in(&dir)
+    let tmp = tempfile::NamedTempFile::new_in(&dir)
         .map_err(|e| DataError::io(&dir, "cannot create a temporary file", e))?;
     let tmp_path = tmp.path().to_path_buf();
     list.push(tmp_path.clone());
     drop(list);
-    let written = tmp
-        .write_all(bytes)
-        .and_then(|()| tmp.as_file().sync_all())
-        .map_err(|e| DataError::io(&tmp_path, "cannot write", e));
+    let written = write(&tmp_path).and_then(|()| {
+        fs::File::open(&tmp_path)
+            .and_then(|f| f.sync_all())
+            .map_err(|e| DataError::io(&tmp_path, "cannot write", e))
+    });
     let mut list = live();
     forget(&tmp_path, &mut list);
     written?;

@@ -14,8 +14,12 @@ mod summary;
 mod trajectory;
 
 pub use armpi::{GlitchPolicy, RecordingLayout, import_armpi};
-pub use atomic::{StagedDir, TargetLock, abandon_staged, lock_beside, write_file_atomic};
-pub use dataset_dir::{MANIFEST_FILE, TRAJECTORIES_FILE};
+pub use atomic::{
+    StagedDir, TargetLock, abandon_staged, lock_beside, write_atomic_with, write_file_atomic,
+};
+pub use dataset_dir::{
+    MANIFEST_FILE, PARTS_DIR, TRAJECTORIES_FILE, complete_parts, part_file_name,
+};
 pub use error::DataError;
 pub use summary::{LabelSummary, Summary};
 pub use trajectory::{

@@ -36,6 +36,8 @@ pub fn stage_key(stage: &str, inputs: &impl Serialize) -> String {
 #[derive(Debug, Clone)]
 pub struct Cache {
     root: PathBuf,
+    /// Whether a missing stage may be computed (`false` for `collect`, which only reads).
+    compute: bool,
 }
 
 /// Whether a stage ran or came from the cache.
@@ -50,12 +52,32 @@ pub enum StageOutcome {
 impl Cache {
     /// The cache under `root` (usually `runs/NAME/cache`).
     pub fn new(root: impl Into<PathBuf>) -> Self {
-        Self { root: root.into() }
+        Self {
+            root: root.into(),
+            compute: true,
+        }
+    }
+
+    /// The same cache, for reading only: a stage that is not complete is a
+    /// [`ExperimentError::NotComputed`] error instead of being computed.
+    pub fn read_only(mut self) -> Self {
+        self.compute = false;
+        self
     }
 
     /// Where the output of `stage` with `key` lives.
     pub fn dir(&self, stage: &str, key: &str) -> PathBuf {
         self.root.join(format!("{stage}-{key}"))
+    }
+
+    /// Where the shards of a stage leave their parts before the stage assembles them.
+    pub fn parts_dir(&self, stage: &str, key: &str) -> PathBuf {
+        self.root.join(format!("{stage}-{key}.parts"))
+    }
+
+    /// Whether the stage's output is complete.
+    pub fn is_complete(&self, stage: &str, key: &str) -> bool {
+        self.dir(stage, key).join(COMPLETE).exists()
     }
 
     /// Returns the stage's directory, computing it first unless a complete copy exists and
@@ -71,6 +93,13 @@ impl Cache {
         let dir = self.dir(stage, key);
         if !force && dir.join(COMPLETE).exists() {
             return Ok((dir, StageOutcome::Cached));
+        }
+        if !self.compute {
+            return Err(ExperimentError::NotComputed {
+                what: stage.to_string(),
+                dir,
+                hint: "run every shard first (`twinfault run CONFIG --shard i/n`, i = 0..n)".into(),
+            });
         }
         // One process computes a stage; others that need it wait, then take its output. A
         // killed holder's lock goes with its process, and its staging folder is never read.

@@ -282,12 +282,31 @@ impl Default for PhysicsBankSection {
     }
 }
 
-/// A sweep of the sensor noise: each value regenerates the twin data, retrains and re-evaluates.
+/// A sweep: every combination of the listed values is a point, a full experiment with its own
+/// cached stages (points that share a dataset or a model share its stage). An axis left empty
+/// keeps the experiment's own value. `twinfault run --shard i/n` computes every n-th point.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SweepSection {
-    /// Standard deviations of the xyz sensor noise (m).
+    /// Standard deviations of the xyz sensor noise (m); each regenerates the twin data
+    /// (default: none, the twin's own noise).
+    #[serde(default)]
     pub xyz_std: Vec<f64>,
+    /// Seeds of the surrogate's initialisation and batch order; each retrains the surrogate and
+    /// recalibrates the banks on the same data (default: none, `surrogate.seed`).
+    #[serde(default)]
+    pub surrogate_seed: Vec<u64>,
+    /// Seeds of the LSTM classifier; each point trains the classifier with one seed (default:
+    /// none, `classifier.seeds`).
+    #[serde(default)]
+    pub classifier_seed: Vec<u64>,
+}
+
+impl SweepSection {
+    /// Whether the sweep varies a seed (a seed study) rather than only the noise.
+    pub fn varies_seeds(&self) -> bool {
+        !self.surrogate_seed.is_empty() || !self.classifier_seed.is_empty()
+    }
 }
 
 /// An experiment as written in TOML.
@@ -628,15 +647,57 @@ impl ExperimentConfig {
             ));
         }
         if let Some(sweep) = &self.sweep {
-            if sweep.xyz_std.is_empty() {
+            if sweep.xyz_std.is_empty() && !sweep.varies_seeds() {
                 return Err(bad(
-                    "sweep.xyz_std",
-                    "empty; expected noise levels in m".into(),
+                    "sweep",
+                    "no values; expected xyz_std (m), surrogate_seed or classifier_seed".into(),
                 ));
             }
             for &v in &sweep.xyz_std {
                 if !(v.is_finite() && (0.0..=0.1).contains(&v)) {
                     return Err(bad("sweep.xyz_std", format!("{v}: expected 0..=0.1 m")));
+                }
+            }
+            if !sweep.classifier_seed.is_empty() && !self.classifier.enabled {
+                return Err(bad(
+                    "sweep.classifier_seed",
+                    "the classifier is disabled (classifier.enabled = false)".into(),
+                ));
+            }
+            let repeated = |values: &[String]| {
+                values
+                    .iter()
+                    .enumerate()
+                    .find(|(i, v)| values[..*i].contains(v))
+                    .map(|(_, v)| v.clone())
+            };
+            for (key, values) in [
+                (
+                    "sweep.xyz_std",
+                    sweep
+                        .xyz_std
+                        .iter()
+                        .map(|v| format!("{:.2} mm (to the 0.01 mm of its point's name)", v * 1e3))
+                        .collect::<Vec<_>>(),
+                ),
+                (
+                    "sweep.surrogate_seed",
+                    sweep.surrogate_seed.iter().map(|v| v.to_string()).collect(),
+                ),
+                (
+                    "sweep.classifier_seed",
+                    sweep
+                        .classifier_seed
+                        .iter()
+                        .map(|v| v.to_string())
+                        .collect(),
+                ),
+            ] {
+                if let Some(v) = repeated(&values) {
+                    return Err(bad(
+                        key,
+                        format!("{v} is listed twice; expected distinct values"),
+                    ));
                 }
             }
         }

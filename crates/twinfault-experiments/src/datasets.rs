@@ -13,13 +13,42 @@ use crate::error::ExperimentError;
 
 /// Simulates the experiment's twin dataset (labels × `per_label`, in label order).
 pub fn generate(exp: &Experiment, progress: &(dyn Fn() + Sync)) -> Dataset {
+    generate_part(exp, 0, 1, progress)
+}
+
+/// The ids of part `index` of `count`: the index-th of `count` near-equal ranges of `n` ids.
+pub fn part_range(n: usize, index: usize, count: usize) -> std::ops::Range<usize> {
+    index * n / count..(index + 1) * n / count
+}
+
+/// Part `index` of `count` of the experiment's twin dataset: the trajectories of
+/// [`part_range`], under the manifest of the whole dataset. Each trajectory is drawn from its
+/// own seed, so the parts in order are exactly the dataset [`generate`] returns.
+pub fn generate_part(
+    exp: &Experiment,
+    index: usize,
+    count: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Dataset {
     let c = &exp.config;
     let counts: Vec<(Condition, usize)> = exp
         .conditions
         .iter()
         .map(|&cond| (cond, c.dataset.per_label))
         .collect();
-    let specs = plan(&counts, c.seed);
+    let all = plan(&counts, c.seed);
+    let labels = label_names(exp.diagnosed());
+    let mut label_counts = BTreeMap::new();
+    for spec in &all {
+        let id = spec.condition.id(exp.diagnosed());
+        let name = labels
+            .get(&id)
+            .cloned()
+            .unwrap_or_else(|| format!("label_{id}"));
+        *label_counts.entry(name).or_insert(0) += 1;
+    }
+    let total = all.len();
+    let specs = &all[part_range(total, index, count)];
     // Logging artifacts (late commands, logger pauses) belong to the data the bank is calibrated
     // and tested on, not to what the surrogate learns the servo dynamics from.
     let per_label = c.dataset.per_label;
@@ -41,7 +70,7 @@ pub fn generate(exp: &Experiment, progress: &(dyn Fn() + Sync)) -> Dataset {
         progress,
     ));
     trajectories.sort_by_key(|t| t.id);
-    let mut data = Dataset {
+    Dataset {
         manifest: Manifest {
             schema_version: SCHEMA_VERSION,
             source: Source::Twin,
@@ -49,9 +78,9 @@ pub fn generate(exp: &Experiment, progress: &(dyn Fn() + Sync)) -> Dataset {
             seed: Some(c.seed),
             dt: c.twin.dt,
             steps: c.twin.commands.steps(),
-            labels: label_names(exp.diagnosed()),
-            counts: BTreeMap::new(),
-            trajectories: 0,
+            labels,
+            counts: label_counts,
+            trajectories: total,
             faults_post_hoc: c.twin.faults.stuck_mechanism
                 == twinfault_twin::StuckMechanism::PostHoc,
             config: serde_json::json!({
@@ -66,9 +95,7 @@ pub fn generate(exp: &Experiment, progress: &(dyn Fn() + Sync)) -> Dataset {
             version: env!("CARGO_PKG_VERSION").to_string(),
         },
         trajectories,
-    };
-    data.refresh_counts();
-    data
+    }
 }
 
 /// The robot block of a manifest.

@@ -78,6 +78,16 @@ pub enum ExperimentError {
         /// What is wrong.
         problem: String,
     },
+    /// `collect` needs a stage that no shard has computed.
+    #[error("{what}: not computed yet (no complete {dir}); {hint}")]
+    NotComputed {
+        /// The work unit and stage (`sweep point noise_0.50mm: evaluate`).
+        what: String,
+        /// The cache folder that is missing.
+        dir: PathBuf,
+        /// What to run first.
+        hint: String,
+    },
     /// JSON (de)serialization of results or models failed.
     #[error("{path}: invalid JSON")]
     Json {

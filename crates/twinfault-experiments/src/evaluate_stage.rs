@@ -21,7 +21,7 @@ use crate::fidelity::fidelity;
 use crate::models::{PhysicsModel, SurrogateModel};
 use crate::results::{
     FreeRunTrace, Metrics, Prediction, TestSetMetrics, Timing, Traces, files, method,
-    predictions_csv, timing_csv, write_json,
+    parse_predictions_csv, parse_timing_csv, predictions_csv, read_json, timing_csv, write_json,
 };
 use crate::runner::{Prepared, Progress, RunOptions};
 
@@ -54,6 +54,24 @@ impl Output {
             crate::report::report(exp, &self.metrics, &self.traces).as_bytes(),
         )?;
         Ok(())
+    }
+
+    /// Reads back what [`Output::write`] wrote.
+    pub(crate) fn read(dir: &Path) -> Result<Self, ExperimentError> {
+        let text = |name: &str| {
+            let path = dir.join(name);
+            std::fs::read_to_string(&path)
+                .map(|t| (t, path.clone()))
+                .map_err(|e| ExperimentError::io(&path, "cannot read", e))
+        };
+        let (predictions, p_path) = text(files::PREDICTIONS)?;
+        let (timing, t_path) = text(files::TIMING)?;
+        Ok(Output {
+            metrics: read_json(&dir.join(files::METRICS))?,
+            predictions: parse_predictions_csv(&predictions, &p_path)?,
+            timing: parse_timing_csv(&timing, &t_path)?,
+            traces: read_json(&dir.join(files::TRACES))?,
+        })
     }
 }
 

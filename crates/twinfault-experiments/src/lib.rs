@@ -19,9 +19,11 @@ pub mod results;
 pub mod runner;
 pub mod selection;
 pub mod servo_fit;
+pub mod shard;
 pub mod stats;
-mod sweep;
+pub mod sweep;
 
 pub use config::{Experiment, ExperimentConfig};
 pub use error::ExperimentError;
-pub use runner::{RunOptions, RunSummary, Stage, run};
+pub use runner::{RunOptions, RunSummary, Stage, collect, run, run_shard};
+pub use shard::{Shard, ShardSummary};

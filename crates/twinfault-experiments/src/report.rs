@@ -2,8 +2,11 @@
 
 use std::fmt::Write;
 
+use std::collections::BTreeMap;
+
 use crate::config::Experiment;
-use crate::results::{Metrics, Traces};
+use crate::results::{Metrics, SweepPoint, Traces};
+use crate::stats::mean_and_sd;
 
 /// Published numbers on the paper's robot, for the comparison column.
 pub fn paper_reference(method: &str, set: &str) -> Option<&'static str> {
@@ -15,6 +18,65 @@ pub fn paper_reference(method: &str, set: &str) -> Option<&'static str> {
         "lstm_classifier" => Some("61 % (paper); 59.6 ± 1.9 % on 9 classes (Court et al. 2024)"),
         _ => None,
     }
+}
+
+/// For a sweep over seeds: each method's accuracy over the seeds, per test set (and noise
+/// level), as mean ± sample standard deviation with every point's count.
+fn seed_study(s: &mut String, points: &[SweepPoint]) {
+    if !points
+        .iter()
+        .any(|p| p.surrogate_seed.is_some() || p.classifier_seed.is_some())
+    {
+        return;
+    }
+    let mut groups: BTreeMap<(String, String, String), Vec<&SweepPoint>> = BTreeMap::new();
+    for p in points {
+        let noise = format!("{:.2} mm", p.xyz_std * 1e3);
+        groups
+            .entry((p.set.clone(), noise, p.method.clone()))
+            .or_default()
+            .push(p);
+    }
+    let _ = writeln!(s, "## Over the seeds\n");
+    let _ = writeln!(
+        s,
+        "Each point is the whole experiment with its own seeds (surrogate seed s, classifier seed c); mean ± sample standard deviation over the points.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| test set | xyz noise | method | points | mean ± sd | min–max | per point |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for ((set, noise, method), pts) in &groups {
+        let acc: Vec<f64> = pts.iter().map(|p| p.accuracy).collect();
+        let (mean, sd) = mean_and_sd(&acc);
+        let lo = acc.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = acc.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let each: Vec<String> = pts
+            .iter()
+            .map(|p| {
+                let mut tag = Vec::new();
+                if let Some(seed) = p.surrogate_seed {
+                    tag.push(format!("s{seed}"));
+                }
+                if let Some(seed) = p.classifier_seed {
+                    tag.push(format!("c{seed}"));
+                }
+                format!("{} {}/{}", tag.join(""), p.correct, p.n)
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "| {set} | {noise} | {method} | {} | {} ± {} | {}–{} | {} |",
+            pts.len(),
+            pct(mean),
+            pct(sd),
+            pct(lo),
+            pct(hi),
+            each.join(", ")
+        );
+    }
+    let _ = writeln!(s);
 }
 
 fn pct(v: f64) -> String {
@@ -95,6 +157,7 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
             let _ = writeln!(s);
         }
     }
+    seed_study(&mut s, &traces.sweep);
     let _ = writeln!(
         s,
         "## Surrogate\n\n```json\n{}\n```\n",

@@ -280,11 +280,17 @@ pub struct Traces {
     pub detections: Vec<DetectionTrace>,
 }
 
-/// One point of a noise sweep.
+/// One method on one test set at one point of a sweep.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SweepPoint {
     /// Sensor noise standard deviation (m).
     pub xyz_std: f64,
+    /// The surrogate's seed, when the sweep varies it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub surrogate_seed: Option<u64>,
+    /// The classifier's seed, when the sweep varies it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub classifier_seed: Option<u64>,
     /// Test set.
     pub set: String,
     /// Method.

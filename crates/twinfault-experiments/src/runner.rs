@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
-use twinfault_data::{Condition, Dataset, GlitchPolicy, StagedDir, Trajectory};
+use twinfault_data::{Condition, Dataset, GlitchPolicy, StagedDir, Trajectory, complete_parts};
 use twinfault_filter::{BankConfig, Calibration};
 use twinfault_learn::{Classifier, ClassifierConfig, Surrogate, train_classifier, train_surrogate};
 
@@ -19,9 +19,10 @@ use crate::calibrate_stage::calibrate_all;
 use crate::config::Experiment;
 use crate::datasets::{generate, import_real, real_conditions, real_set_name, split};
 use crate::error::ExperimentError;
-pub(crate) use crate::evaluate_stage::{Output, evaluate_all};
+pub(crate) use crate::evaluate_stage::evaluate_all;
 use crate::results::{Metrics, files, write_json};
 use crate::selection::{ClipRow, SelectionRow};
+use crate::shard::{Shard, ShardSummary};
 
 /// The stages, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -266,9 +267,158 @@ pub struct GenerateMeta {
 /// Runs every stage of `exp` (a single experiment, or each point of its sweep).
 pub fn run(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, ExperimentError> {
     match &exp.config.sweep {
-        None => run_single(exp, opts),
-        Some(sweep) => crate::sweep::run_sweep(exp, sweep, opts),
+        None => run_single(exp, opts, &Cache::new(opts.runs_dir.join("cache"))),
+        Some(sweep) => crate::sweep::run_sweep(exp, sweep, opts, false),
     }
+}
+
+/// Computes shard `shard`'s work units of `exp` into the shared runs folder, writing no
+/// results: its sweep points, or for a single experiment its range of the twin dataset's
+/// trajectories (part files that the generate stage assembles). See [`crate::shard`].
+pub fn run_shard(
+    exp: &Experiment,
+    opts: &RunOptions,
+    shard: Shard,
+) -> Result<ShardSummary, ExperimentError> {
+    match &exp.config.sweep {
+        Some(sweep) => crate::sweep::run_sweep_shard(exp, sweep, opts, shard),
+        None => generate_shard(exp, opts, shard),
+    }
+}
+
+/// Writes `results/NAME` from what the shards computed. A sweep only reads its points'
+/// stages, and names any point not computed yet; a single experiment assembles its twin
+/// dataset from the shards' part files and runs the stages after it here.
+pub fn collect(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, ExperimentError> {
+    if let Some(sweep) = &exp.config.sweep {
+        return crate::sweep::run_sweep(exp, sweep, opts, true);
+    }
+    let cache = Cache::new(opts.runs_dir.join("cache"));
+    let key = generate_key(exp);
+    let parts = cache.parts_dir("generate", &key).join("dataset");
+    if !cache.is_complete("generate", &key) && complete_parts(&parts)?.is_none() {
+        return Err(ExperimentError::NotComputed {
+            what: "generate".into(),
+            dir: parts,
+            hint: format!(
+                "run `twinfault run {} --shard i/n` for every i < n first",
+                exp.path.display()
+            ),
+        });
+    }
+    run_single(exp, opts, &cache)
+}
+
+/// The generate stage's key: the robot, the twin, the labels, their count and the seed.
+fn generate_key(exp: &Experiment) -> String {
+    let c = &exp.config;
+    stage_key(
+        "generate",
+        &(
+            &c.robot,
+            &exp.robot.urdf_sha256,
+            &c.twin,
+            &c.dataset.labels,
+            c.dataset.per_label,
+            c.seed,
+        ),
+    )
+}
+
+/// What one shard's part of the generate stage records, beside its part file.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PartMeta {
+    trajectories: usize,
+    wall_s: f64,
+    threads: usize,
+}
+
+/// Shard `shard`'s range of the twin dataset, as a part file of the generate stage.
+fn generate_shard(
+    exp: &Experiment,
+    opts: &RunOptions,
+    shard: Shard,
+) -> Result<ShardSummary, ExperimentError> {
+    let cache = Cache::new(opts.runs_dir.join("cache"));
+    let key = generate_key(exp);
+    let n = exp.conditions.len() * exp.config.dataset.per_label;
+    let range = crate::datasets::part_range(n, shard.index, shard.count);
+    let unit = format!(
+        "twin trajectories {}..{} of {n} (part {shard})",
+        range.start, range.end
+    );
+    let mut summary = ShardSummary {
+        shard,
+        units: vec![unit],
+        stages: Vec::new(),
+    };
+    if cache.is_complete("generate", &key) && !forced(opts, Stage::Generate) {
+        summary
+            .stages
+            .push(("generate".into(), 0.0, StageOutcome::Cached));
+        return Ok(summary);
+    }
+    let p = Progress { quiet: opts.quiet };
+    let t0 = Instant::now();
+    let parts = cache.parts_dir("generate", &key);
+    let bar = p.bar(range.len(), "generate");
+    let data = crate::datasets::generate_part(exp, shard.index, shard.count, &|| bar.inc(1));
+    bar.finish_and_clear();
+    let meta = PartMeta {
+        trajectories: data.trajectories.len(),
+        wall_s: t0.elapsed().as_secs_f64(),
+        threads: rayon::current_num_threads(),
+    };
+    write_json(
+        &parts.join(format!(
+            "meta-{:05}-of-{:05}.json",
+            shard.index, shard.count
+        )),
+        &meta,
+    )?;
+    data.write_part(&parts.join("dataset"), shard.index, shard.count)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    p.stage("generate (part)", seconds, &StageOutcome::Computed);
+    summary
+        .stages
+        .push(("generate".into(), seconds, StageOutcome::Computed));
+    Ok(summary)
+}
+
+/// The twin dataset from the shards' part files of the generate stage, with its meta, when
+/// every part is there.
+fn assemble_parts(
+    exp: &Experiment,
+    parts: &Path,
+) -> Result<Option<(Dataset, GenerateMeta)>, ExperimentError> {
+    let dir = parts.join("dataset");
+    let Some(files) = complete_parts(&dir)? else {
+        return Ok(None);
+    };
+    let data = Dataset::read(&dir)?;
+    let mut wall = 0.0;
+    let mut core_seconds = 0.0;
+    let mut threads = 1;
+    for i in 0..files.len() {
+        let meta: PartMeta = crate::results::read_json(
+            &parts.join(format!("meta-{i:05}-of-{:05}.json", files.len())),
+        )?;
+        wall += meta.wall_s;
+        core_seconds += meta.wall_s * meta.threads as f64;
+        threads = threads.max(meta.threads);
+    }
+    let c = &exp.config;
+    let n = data.trajectories.len();
+    let simulated = n as f64 * c.twin.commands.steps() as f64 * c.twin.dt;
+    let meta = GenerateMeta {
+        trajectories: n,
+        simulated_s: simulated,
+        wall_s: wall,
+        threads,
+        real_time_factor: simulated / wall.max(f64::MIN_POSITIVE),
+        seconds_per_trajectory: core_seconds / n.max(1) as f64,
+    };
+    Ok(Some((data, meta)))
 }
 
 /// The datasets and models of one experiment after the training stages.
@@ -311,31 +461,35 @@ fn subset(data: &Dataset, idx: &[usize]) -> Vec<Trajectory> {
     idx.iter().map(|&i| data.trajectories[i].clone()).collect()
 }
 
-pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, ExperimentError> {
+/// Runs (or reads from `cache`, one cache for all experiments: a stage key hashes exactly its
+/// inputs, so experiments that share a dataset or a model share its stage) every stage up to
+/// the calibration.
+pub(crate) fn prepare(
+    exp: &Experiment,
+    opts: &RunOptions,
+    cache: &Cache,
+) -> Result<Prepared, ExperimentError> {
     let c = &exp.config;
     let p = Progress { quiet: opts.quiet };
-    // One cache for all experiments: a stage key hashes exactly its inputs, so experiments that
-    // share a dataset or a model share its stage.
-    let cache = Cache::new(opts.runs_dir.join("cache"));
     let mut stages = Vec::new();
     let mut keys = BTreeMap::new();
     let m = exp.diagnosed();
 
     // generate
     let t0 = Instant::now();
-    let gen_key = stage_key(
-        "generate",
-        &(
-            &c.robot,
-            &exp.robot.urdf_sha256,
-            &c.twin,
-            &c.dataset.labels,
-            c.dataset.per_label,
-            c.seed,
-        ),
-    );
+    let gen_key = generate_key(exp);
+    let parts = cache.parts_dir("generate", &gen_key);
     let (gen_dir, outcome) =
         cache.run("generate", &gen_key, forced(opts, Stage::Generate), |dir| {
+            // Shards that generated the dataset in parts (`run --shard`) leave less to do.
+            if let Some((data, meta)) = assemble_parts(exp, &parts)? {
+                p.say(format!(
+                    "assembling the twin dataset from the shards' parts in {}",
+                    parts.display()
+                ));
+                data.write(&dir.join("dataset"))?;
+                return write_json(&dir.join("meta.json"), &meta);
+            }
             let n = exp.conditions.len() * c.dataset.per_label;
             let bar = p.bar(n, "generate");
             let start = Instant::now();
@@ -357,6 +511,10 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
                 },
             )
         })?;
+    if outcome == StageOutcome::Computed && parts.exists() {
+        // The stage holds its own copy now; the parts only took disk space.
+        let _ = std::fs::remove_dir_all(&parts);
+    }
     let twin = Dataset::read(&gen_dir.join("dataset"))?;
     let generate_meta: GenerateMeta = read_meta(&gen_dir)?;
     let seconds = t0.elapsed().as_secs_f64();
@@ -574,16 +732,21 @@ pub(crate) fn prepare(exp: &Experiment, opts: &RunOptions) -> Result<Prepared, E
     })
 }
 
-fn run_single(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, ExperimentError> {
+/// Every stage of one experiment through `cache`, and its models saved in `runs/NAME/models`:
+/// the stages' times and outcomes, the evaluate stage's folder (the results as they are
+/// written) and the models folder.
+#[allow(clippy::type_complexity)]
+pub(crate) fn evaluate_cached(
+    exp: &Experiment,
+    opts: &RunOptions,
+    cache: &Cache,
+) -> Result<(Vec<(String, f64, StageOutcome)>, PathBuf, PathBuf), ExperimentError> {
     let start = Instant::now();
     let p = Progress { quiet: opts.quiet };
-    let prepared = prepare(exp, opts)?;
+    let prepared = prepare(exp, opts, cache)?;
     let c = &exp.config;
     let models = opts.runs_dir.join(&c.name).join("models");
     save_models(&prepared, &models)?;
-    // One cache for all experiments: a stage key hashes exactly its inputs, so experiments that
-    // share a dataset or a model share its stage.
-    let cache = Cache::new(opts.runs_dir.join("cache"));
     let t0 = Instant::now();
     let eval_key = stage_key(
         "evaluate",
@@ -624,8 +787,17 @@ fn run_single(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, Experim
     let seconds = t0.elapsed().as_secs_f64();
     p.stage("evaluate", seconds, &outcome);
     stages.push(("evaluate".into(), seconds, outcome));
+    Ok((stages, eval_dir, models))
+}
+
+fn run_single(
+    exp: &Experiment,
+    opts: &RunOptions,
+    cache: &Cache,
+) -> Result<RunSummary, ExperimentError> {
+    let (stages, eval_dir, models) = evaluate_cached(exp, opts, cache)?;
     // results/NAME is a copy of the evaluate stage's output, replaced in one rename.
-    let results = opts.results_dir.join(&c.name);
+    let results = opts.results_dir.join(&exp.config.name);
     let staged = StagedDir::new(&results)?;
     for entry in std::fs::read_dir(&eval_dir)
         .map_err(|e| ExperimentError::io(&eval_dir, "cannot list", e))?

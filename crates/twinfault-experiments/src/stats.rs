@@ -31,6 +31,13 @@ pub fn mean_and_se(values: &[f64]) -> (f64, f64) {
     (mean, (var / n as f64).sqrt())
 }
 
+/// The mean and the sample standard deviation (`n − 1`; 0 for fewer than two values);
+/// `(NaN, NaN)` for an empty sample.
+pub fn mean_and_sd(values: &[f64]) -> (f64, f64) {
+    let (mean, se) = mean_and_se(values);
+    (mean, se * (values.len() as f64).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -52,5 +59,8 @@ mod tests {
         assert!((se - (5.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-15);
         assert_eq!(mean_and_se(&[7.0]), (7.0, 0.0));
         assert!(mean_and_se(&[]).0.is_nan());
+        let (m, sd) = mean_and_sd(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        assert!((sd - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
     }
 }

@@ -131,8 +131,15 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         if let Some(f) = &tr.fidelity {
             keep(series::fidelity(&out, f)?);
         }
-        if !tr.sweep.is_empty() {
-            keep(sweep::sweep(&out, &tr.sweep)?);
+        // Accuracy against noise; a seed study's spread is a table in report.md.
+        let noise: Vec<_> = tr
+            .sweep
+            .iter()
+            .filter(|p| p.surrogate_seed.is_none() && p.classifier_seed.is_none())
+            .cloned()
+            .collect();
+        if !noise.is_empty() {
+            keep(sweep::sweep(&out, &noise)?);
         }
     }
     Ok(written)

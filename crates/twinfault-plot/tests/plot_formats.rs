@@ -79,6 +79,8 @@ fn traces() -> Traces {
             .flat_map(|(i, &std)| {
                 [method::MEKF_SURROGATE, method::MEKF_PHYSICS].map(|m| SweepPoint {
                     xyz_std: std,
+                    surrogate_seed: None,
+                    classifier_seed: None,
                     set: "twin_test".into(),
                     method: m.into(),
                     accuracy: (45 - 5 * i) as f64 / 50.0,

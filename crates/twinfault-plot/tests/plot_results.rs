@@ -189,6 +189,8 @@ fn traces() -> Traces {
             .flat_map(|(i, &std)| {
                 [method::MEKF_SURROGATE, method::LSTM_CLASSIFIER].map(|m| SweepPoint {
                     xyz_std: std,
+                    surrogate_seed: None,
+                    classifier_seed: None,
                     set: SETS[1].into(),
                     method: m.into(),
                     accuracy: if m == method::MEKF_SURROGATE {

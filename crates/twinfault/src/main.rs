@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use twinfault_data::{Dataset, GlitchPolicy, RecordingLayout, Summary, import_armpi};
 use twinfault_experiments::cache::StageOutcome;
 use twinfault_experiments::diagnose::BankChoice;
-use twinfault_experiments::{ExperimentConfig, RunOptions, Stage};
+use twinfault_experiments::{ExperimentConfig, RunOptions, Shard, Stage};
 use twinfault_robot::{ChainSpec, RobotModel};
 
 /// Model-based failure diagnosis of robot arms: a digital failure twin (rapier), an LSTM
@@ -44,6 +44,21 @@ enum BankArg {
     Augmented,
 }
 
+/// Where `run` and `collect` keep their outputs.
+#[derive(clap::Args)]
+struct RunDirs {
+    /// Where `NAME/` results are written.
+    #[arg(long, default_value = "results")]
+    results_dir: PathBuf,
+    /// Where caches and trained models are kept (`NAME/models/` for `diagnose`); shards of one
+    /// run share it.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// No progress bars or summary.
+    #[arg(short, long)]
+    quiet: bool,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run an experiment end to end: generate → import → train → calibrate → evaluate → figures.
@@ -59,15 +74,26 @@ enum Command {
         /// string), e.g. `--set bank.q_scale=2.0 --set classifier.seeds=[1,2]`. May be repeated.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
-        /// Where `NAME/` results are written.
-        #[arg(long, default_value = "results")]
-        results_dir: PathBuf,
-        /// Where caches and trained models are kept (`NAME/models/` for `diagnose`).
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// No progress bars or summary.
-        #[arg(short, long)]
-        quiet: bool,
+        #[command(flatten)]
+        dirs: RunDirs,
+        /// Compute only shard I of N of the work (a sweep's points I, I+N, ...; for a single
+        /// experiment, its range of the twin trajectories) into the shared runs folder, and
+        /// write no results: `collect` does, once every shard is done.
+        #[arg(long, value_name = "I/N")]
+        shard: Option<Shard>,
+    },
+    /// Write the results of an experiment whose work was done by `run --shard I/N` processes
+    /// (the same results a single `run` writes, timings aside).
+    Collect {
+        /// The experiment configuration the shards ran.
+        #[arg(default_value = "experiments/paper.toml")]
+        config: PathBuf,
+        /// The overrides the shards ran with (see `run --set`).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// The folders the shards shared.
+        #[command(flatten)]
+        dirs: RunDirs,
     },
     /// Generate the twin dataset of an experiment configuration.
     Generate {
@@ -79,6 +105,11 @@ enum Command {
         /// Override a configuration value before it is checked (see `run --set`).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// Generate only part I of N (the I-th of N equal ranges of trajectory ids) as
+        /// `OUT/trajectories/part-IIIII-of-NNNNN.parquet`; once all N are there, the folder is
+        /// one dataset (for twinfault and any Parquet dataset reader).
+        #[arg(long, value_name = "I/N")]
+        shard: Option<Shard>,
         /// No progress bar.
         #[arg(short, long)]
         quiet: bool,
@@ -245,16 +276,36 @@ fn real_main() -> Result<()> {
             config,
             force,
             set,
-            results_dir,
-            runs_dir,
-            quiet,
-        } => run(&config, &force, &set, results_dir, runs_dir, quiet),
+            dirs,
+            shard,
+        } => {
+            let opts = RunOptions {
+                results_dir: dirs.results_dir,
+                runs_dir: dirs.runs_dir,
+                force,
+                quiet: dirs.quiet,
+            };
+            match shard {
+                None => run(&config, &set, &opts, Work::All),
+                Some(shard) => run(&config, &set, &opts, Work::Shard(shard)),
+            }
+        }
+        Command::Collect { config, set, dirs } => {
+            let opts = RunOptions {
+                results_dir: dirs.results_dir,
+                runs_dir: dirs.runs_dir,
+                force: Vec::new(),
+                quiet: dirs.quiet,
+            };
+            run(&config, &set, &opts, Work::Collect)
+        }
         Command::Generate {
             config,
             out,
             set,
             quiet,
-        } => generate(&config, out, &set, quiet),
+            shard,
+        } => generate(&config, out, &set, quiet, shard),
         Command::Inspect { dir } => {
             let data = Dataset::read(&dir)?;
             print!("{}", Summary::of(&data));
@@ -382,23 +433,28 @@ fn default_armpi_urdf() -> PathBuf {
     }
 }
 
-fn run(
-    config: &Path,
-    force: &[Stage],
-    set: &[String],
-    results_dir: PathBuf,
-    runs_dir: PathBuf,
-    quiet: bool,
-) -> Result<()> {
+/// What `run` or `collect` does.
+enum Work {
+    All,
+    Shard(Shard),
+    Collect,
+}
+
+fn run(config: &Path, set: &[String], opts: &RunOptions, work: Work) -> Result<()> {
     let exp = ExperimentConfig::load_with(config, set)?;
-    let opts = RunOptions {
-        results_dir,
-        runs_dir,
-        force: force.to_vec(),
-        quiet,
-    };
+    let quiet = opts.quiet;
     let start = Instant::now();
-    let summary = twinfault_experiments::run(&exp, &opts)?;
+    let summary = match work {
+        Work::All => twinfault_experiments::run(&exp, opts)?,
+        Work::Collect => twinfault_experiments::collect(&exp, opts)?,
+        Work::Shard(shard) => {
+            let summary = twinfault_experiments::run_shard(&exp, opts, shard)?;
+            if !quiet {
+                println!("{summary}");
+            }
+            return Ok(());
+        }
+    };
     let t0 = Instant::now();
     let figures = twinfault_plot::plot_results(&summary.results)
         .with_context(|| format!("drawing the figures of {}", summary.results.display()))?;
@@ -448,9 +504,35 @@ fn summary_table(metrics: &twinfault_experiments::results::Metrics) -> String {
     s
 }
 
-fn generate(config: &Path, out: Option<PathBuf>, set: &[String], quiet: bool) -> Result<()> {
+fn generate(
+    config: &Path,
+    out: Option<PathBuf>,
+    set: &[String],
+    quiet: bool,
+    shard: Option<Shard>,
+) -> Result<()> {
     let exp = ExperimentConfig::load_with(config, set)?;
     let out = out.unwrap_or_else(|| PathBuf::from("data").join(&exp.config.name));
+    if let Some(shard) = shard {
+        let n = exp.conditions.len() * exp.config.dataset.per_label;
+        let range = twinfault_experiments::datasets::part_range(n, shard.index, shard.count);
+        let start = Instant::now();
+        let data =
+            twinfault_experiments::datasets::generate_part(&exp, shard.index, shard.count, &|| {});
+        data.write_part(&out, shard.index, shard.count)?;
+        if !quiet {
+            println!(
+                "part {shard}: trajectories {}..{} of {n} in {:.1} s, written to {}",
+                range.start,
+                range.end,
+                start.elapsed().as_secs_f64(),
+                out.join(twinfault_data::PARTS_DIR)
+                    .join(twinfault_data::part_file_name(shard.index, shard.count))
+                    .display()
+            );
+        }
+        return Ok(());
+    }
     let n = exp.conditions.len() * exp.config.dataset.per_label;
     let bar = if quiet {
         indicatif::ProgressBar::hidden()

@@ -226,10 +226,11 @@ pub fn assert_same_results(results: &Path, reference: &Path, when: &str) {
         "{when}: metrics.json differs from the uninterrupted run's at {differ:?}"
     );
     for file in SAME_FILES {
+        // A sweep writes no fidelity.csv; a file the reference lacks must be absent here too.
+        let read = |dir: &Path| std::fs::read(dir.join(file)).ok();
         assert!(
-            std::fs::read(results.join(file)).unwrap()
-                == std::fs::read(reference.join(file)).unwrap(),
-            "{when}: {file} differs from the uninterrupted run's"
+            read(results) == read(reference),
+            "{when}: {file} differs from the reference run's (or only one of them has it)"
         );
     }
 }
