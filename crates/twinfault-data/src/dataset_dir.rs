@@ -120,6 +120,17 @@ impl Dataset {
                 problem: format!("part {index} of {count}: expected a part below {count}"),
             });
         }
+        if self.trajectories.is_empty() {
+            return Err(DataError::Inconsistent {
+                path: dir.to_path_buf(),
+                trajectory: 0,
+                problem: format!(
+                    "part {index} of {count} holds no trajectories; expected at most as many \
+                     parts as the dataset's {} trajectories",
+                    self.manifest.trajectories
+                ),
+            });
+        }
         if let Some(bad) = self.trajectories.iter().find(|t| t.check().is_err()) {
             return Err(DataError::Inconsistent {
                 path: dir.to_path_buf(),
