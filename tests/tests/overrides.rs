@@ -139,3 +139,45 @@ fn extends_cycles_and_missing_files_are_errors() {
         "the rest comes from paper.toml"
     );
 }
+
+#[test]
+fn relative_config_paths_resolve_the_same_with_overrides_and_extends() {
+    // Tests run in tests/, so this is a relative path with a folder, as `twinfault run
+    // experiments/lstm_seeds.toml` from the repository root gives.
+    let rel = Path::new("../experiments");
+    assert!(rel.join("paper.toml").is_file(), "run from tests/");
+    let plain = ExperimentConfig::load(&rel.join("paper.toml")).unwrap();
+    let overridden =
+        ExperimentConfig::load_with(&rel.join("paper.toml"), &set(&["dataset.per_label=8"]))
+            .unwrap();
+    let extending = ExperimentConfig::load(&rel.join("lstm_seeds.toml")).unwrap();
+    // The same robot section (paths included: stage keys hash it), so an experiment that
+    // extends paper.toml, or is run with `--set`, shares paper.toml's cached stages.
+    assert_eq!(overridden.config.robot, plain.config.robot);
+    assert_eq!(extending.config.robot, plain.config.robot);
+    assert_eq!(extending.config.real, plain.config.real);
+    assert!(plain.config.robot.urdf.is_file());
+
+    // An extended file in another folder keeps its paths pointing where it meant them.
+    let tmp = tempfile::tempdir().unwrap();
+    let child = tmp.path().join("child.toml");
+    let paper = std::path::absolute(rel.join("paper.toml")).unwrap();
+    std::fs::write(
+        &child,
+        format!(
+            "extends = {:?}\nname = \"child\"\n",
+            paper.display().to_string()
+        ),
+    )
+    .unwrap();
+    let exp = ExperimentConfig::load(&child).unwrap();
+    assert!(
+        exp.config.robot.urdf.is_file(),
+        "{:?}",
+        exp.config.robot.urdf
+    );
+    assert_eq!(
+        std::fs::canonicalize(&exp.config.robot.urdf).unwrap(),
+        std::fs::canonicalize(&plain.config.robot.urdf).unwrap()
+    );
+}

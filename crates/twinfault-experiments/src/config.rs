@@ -404,7 +404,8 @@ impl ExperimentConfig {
             return Ok(exp);
         }
         let mut extends = Vec::new();
-        let mut table = resolve_extends(table, path, &mut extends)?;
+        let top_dir = path.parent().unwrap_or(Path::new(""));
+        let mut table = resolve_extends(table, path, top_dir, &mut extends)?;
         for o in overrides {
             apply_override(&mut table, o, path)?;
         }
@@ -785,15 +786,20 @@ fn parse_table(text: &str, path: &Path) -> Result<toml::Table, ExperimentError> 
 const PATH_KEYS: [(&str, &str); 2] = [("robot", "urdf"), ("real", "recordings")];
 
 /// `table` with the chain of files it extends merged under it (the nearer file wins, tables
-/// merge key by key), their relative paths made absolute against their own files; `chain`
-/// receives the files in order.
+/// merge key by key); `chain` receives the files in order. Relative paths stay relative to the
+/// file that wrote them: an extended file's are rewritten for `top_dir`, the folder of the file
+/// loaded, against which every relative path is resolved afterwards (unchanged when both files
+/// share a folder, so an experiment and the one it extends share their cached stages).
 fn resolve_extends(
     mut table: toml::Table,
     path: &Path,
+    top_dir: &Path,
     chain: &mut Vec<PathBuf>,
 ) -> Result<toml::Table, ExperimentError> {
-    let base_dir = path.parent().unwrap_or(Path::new("."));
-    absolutize_paths(&mut table, base_dir);
+    let base_dir = path.parent().unwrap_or(Path::new(""));
+    if base_dir != top_dir {
+        absolutize_paths(&mut table, base_dir);
+    }
     let Some(parent) = table.remove(EXTENDS_KEY) else {
         return Ok(table);
     };
@@ -821,16 +827,19 @@ fn resolve_extends(
     }
     chain.push(parent.clone());
     let text = read_config(&parent)?;
-    let base = resolve_extends(parse_table(&text, &parent)?, &parent, chain)?;
+    let base = resolve_extends(parse_table(&text, &parent)?, &parent, top_dir, chain)?;
     Ok(merge(base, table))
 }
 
+/// The relative paths of `table` made absolute against `dir` (the folder of its file).
 fn absolutize_paths(table: &mut toml::Table, dir: &Path) {
     for (section, key) in PATH_KEYS {
         if let Some(toml::Value::Table(t)) = table.get_mut(section)
             && let Some(toml::Value::String(p)) = t.get_mut(key)
         {
-            *p = resolve(dir, Path::new(p.as_str()))
+            let joined = resolve(dir, Path::new(p.as_str()));
+            *p = std::path::absolute(&joined)
+                .unwrap_or(joined)
                 .to_string_lossy()
                 .into_owned();
         }
