@@ -182,6 +182,20 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         again.metrics.test_sets["real_2024_10_03"].methods["mekf_surrogate"].correct,
         summary.metrics.test_sets["real_2024_10_03"].methods["mekf_surrogate"].correct
     );
+    // ... and its metrics say so: they describe the run that wrote them, not the cached one.
+    for stage in twinfault_experiments::Stage::NAMES {
+        assert_eq!(
+            again.metrics.stage_cached.get(stage),
+            Some(&true),
+            "{stage}: {:?}",
+            again.metrics.stage_cached
+        );
+    }
+    let report = std::fs::read_to_string(summary.results.join("report.md")).unwrap();
+    assert!(
+        report.contains("- surrogate: 0.0 (from the cache)"),
+        "{report}"
+    );
 
     // Each bank's selection: one kept row, within one standard error of the best criterion, and
     // no row within it that is simpler (detect-then-isolate first, then smaller factors and trim).

@@ -9,9 +9,13 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
-use twinfault_data::{Condition, Dataset, GlitchPolicy, StagedDir, Trajectory, complete_parts};
+use twinfault_data::{
+    Condition, Dataset, GlitchPolicy, StagedDir, Trajectory, complete_parts, write_file_atomic,
+};
 use twinfault_filter::{BankConfig, Calibration};
-use twinfault_learn::{Classifier, ClassifierConfig, Surrogate, train_classifier, train_surrogate};
+use twinfault_learn::{
+    Classifier, ClassifierConfig, Surrogate, SurrogateConfig, train_classifier, train_surrogate,
+};
 
 use crate::cache::{Cache, StageOutcome, stage_key};
 pub use crate::calibrate_stage::DetectorRow;
@@ -565,7 +569,15 @@ pub(crate) fn prepare(
 
     // surrogate
     let t0 = Instant::now();
-    let sur_key = stage_key("surrogate", &(&gen_key, &c.surrogate, &c.dataset.split, m));
+    // Whether training prints its progress changes nothing it computes.
+    let surrogate_for_key = SurrogateConfig {
+        quiet: false,
+        ..c.surrogate.clone()
+    };
+    let sur_key = stage_key(
+        "surrogate",
+        &(&gen_key, &surrogate_for_key, &c.dataset.split, m),
+    );
     let (sur_dir, outcome) = cache.run(
         "surrogate",
         &sur_key,
@@ -594,11 +606,13 @@ pub(crate) fn prepare(
     let mut classifier = None;
     let mut cls_outcome = StageOutcome::Cached;
     if c.classifier.enabled {
+        let mut classifier_for_key = c.classifier.clone();
+        classifier_for_key.model.quiet = false;
         let cls_key = stage_key(
             "classifier",
             &(
                 &gen_key,
-                &c.classifier,
+                &classifier_for_key,
                 &c.dataset.split,
                 m,
                 keys.get("import-drop"),
@@ -795,6 +809,7 @@ fn run_single(
     opts: &RunOptions,
     cache: &Cache,
 ) -> Result<RunSummary, ExperimentError> {
+    let start = Instant::now();
     let (stages, eval_dir, models) = evaluate_cached(exp, opts, cache)?;
     // results/NAME is a copy of the evaluate stage's output, replaced in one rename.
     let results = opts.results_dir.join(&exp.config.name);
@@ -811,9 +826,33 @@ fn run_single(
         std::fs::copy(entry.path(), &to)
             .map_err(|e| ExperimentError::io(&to, "cannot copy the results", e))?;
     }
+    // A cached evaluation may come from an earlier run (another commit of this version, other
+    // overrides that change no result): the configuration, provenance and stage record are
+    // this run's.
+    write_file_atomic(
+        &staged.path().join(files::CONFIG),
+        exp.resolved_toml().as_bytes(),
+    )?;
+    let metrics_path = staged.path().join(files::METRICS);
+    let mut metrics: Metrics = crate::results::read_json(&metrics_path)?;
+    metrics.provenance = exp.provenance.clone();
+    for (name, secs, outcome) in &stages {
+        metrics.stage_seconds.insert(name.clone(), *secs);
+        let cached = matches!(outcome, StageOutcome::Cached);
+        metrics.stage_cached.insert(name.clone(), cached);
+    }
+    metrics
+        .stage_seconds
+        .insert("total_before_figures".into(), start.elapsed().as_secs_f64());
+    write_json(&metrics_path, &metrics)?;
+    let traces: crate::results::Traces =
+        crate::results::read_json(&staged.path().join(files::TRACES))?;
+    write_file_atomic(
+        &staged.path().join(files::REPORT),
+        crate::report::report(exp, &metrics, &traces).as_bytes(),
+    )?;
     crate::results::keep_notes(&results, staged.path())?;
     staged.commit()?;
-    let metrics: Metrics = crate::results::read_json(&results.join(files::METRICS))?;
     Ok(RunSummary {
         results,
         models,
