@@ -48,9 +48,8 @@ pub fn complete_parts(dir: &Path) -> Result<Option<Vec<PathBuf>>, DataError> {
             continue;
         }
         let Some((i, n)) = parse_part_name(&name) else {
-            return Err(DataError::Inconsistent {
+            return Err(DataError::Parts {
                 path: entry.path(),
-                trajectory: 0,
                 problem: "not a part file; expected part-IIIII-of-NNNNN.parquet".into(),
             });
         };
@@ -60,9 +59,8 @@ pub fn complete_parts(dir: &Path) -> Result<Option<Vec<PathBuf>>, DataError> {
         return Ok(None);
     };
     if let Some((_, other, path)) = found.iter().find(|(_, n, _)| *n != count) {
-        return Err(DataError::Inconsistent {
+        return Err(DataError::Parts {
             path: path.clone(),
-            trajectory: 0,
             problem: format!("a part of {other} beside parts of {count}; expected one sharding"),
         });
     }
@@ -72,9 +70,8 @@ pub fn complete_parts(dir: &Path) -> Result<Option<Vec<PathBuf>>, DataError> {
         .map(|i| i.to_string())
         .collect();
     if !missing.is_empty() || found.iter().any(|(i, _, _)| *i >= count) {
-        return Err(DataError::Inconsistent {
+        return Err(DataError::Parts {
             path: parts,
-            trajectory: 0,
             problem: format!(
                 "parts {} of {count} are missing (each shard i/{count} writes part i)",
                 missing.join(", ")
@@ -114,16 +111,14 @@ impl Dataset {
     /// shard wrote is an error.
     pub fn write_part(&self, dir: &Path, index: usize, count: usize) -> Result<(), DataError> {
         if index >= count {
-            return Err(DataError::Inconsistent {
+            return Err(DataError::Parts {
                 path: dir.to_path_buf(),
-                trajectory: 0,
                 problem: format!("part {index} of {count}: expected a part below {count}"),
             });
         }
         if self.trajectories.is_empty() {
-            return Err(DataError::Inconsistent {
+            return Err(DataError::Parts {
                 path: dir.to_path_buf(),
-                trajectory: 0,
                 problem: format!(
                     "part {index} of {count} holds no trajectories; expected at most as many \
                      parts as the dataset's {} trajectories",
@@ -146,9 +141,8 @@ impl Dataset {
             })?;
         match std::fs::read(&manifest_path) {
             Ok(existing) if existing != json => {
-                return Err(DataError::Inconsistent {
+                return Err(DataError::Parts {
                     path: manifest_path,
-                    trajectory: 0,
                     problem: "another shard wrote a different manifest (a different \
                               configuration or twinfault version?); expected the same dataset"
                         .into(),

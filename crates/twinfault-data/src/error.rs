@@ -75,6 +75,14 @@ pub enum DataError {
         /// What is wrong.
         problem: String,
     },
+    /// The part files of a dataset written in shards are incomplete or do not fit together.
+    #[error("{path}: {problem}")]
+    Parts {
+        /// The parts folder, or the part file at fault.
+        path: PathBuf,
+        /// What is missing or wrong.
+        problem: String,
+    },
     /// A recording CSV file has a problem at a given line and column.
     #[error("{path}:{line}: column `{column}`: {problem}")]
     Csv {

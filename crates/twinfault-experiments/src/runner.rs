@@ -396,8 +396,20 @@ fn assemble_parts(
     parts: &Path,
 ) -> Result<Option<(Dataset, GenerateMeta)>, ExperimentError> {
     let dir = parts.join("dataset");
-    let Some(files) = complete_parts(&dir)? else {
-        return Ok(None);
+    let files = match complete_parts(&dir) {
+        Ok(Some(files)) => files,
+        Ok(None) => return Ok(None),
+        Err(e) => {
+            // A run (not `collect`) does the whole stage itself rather than fail.
+            twinfault_data::log::event(
+                "parts",
+                &format!(
+                    "ignoring the shards' incomplete parts ({e}); generating every trajectory"
+                ),
+                &[],
+            );
+            return Ok(None);
+        }
     };
     let data = Dataset::read(&dir)?;
     let mut wall = 0.0;
