@@ -16,6 +16,24 @@ pub fn median(values: &[f64]) -> Option<f64> {
     })
 }
 
+/// The `q` quantile (0 ≤ q ≤ 1) with NumPy's default (linear) convention: position
+/// `q · (n − 1)` of the sorted sample, interpolated between its neighbours; so `quantile(v, 0.5)`
+/// is [`median`]. `None` for an empty sample or a `q` outside [0, 1]. NaN sorts last.
+pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
+    if values.is_empty() || !(0.0..=1.0).contains(&q) {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let pos = q * (v.len() - 1) as f64;
+    let (i, f) = (pos.floor() as usize, pos.fract());
+    Some(if i + 1 < v.len() {
+        v[i] * (1.0 - f) + v[i + 1] * f
+    } else {
+        v[i]
+    })
+}
+
 /// The mean and its standard error (sample standard deviation with `n − 1`, over `√n`; 0 for
 /// fewer than two values); `(NaN, NaN)` for an empty sample.
 pub fn mean_and_se(values: &[f64]) -> (f64, f64) {
@@ -49,6 +67,20 @@ mod tests {
         assert_eq!(median(&[4.0, 1.0, 3.0]), Some(3.0));
         // numpy.median([1, 2, 3, 10]) == 2.5
         assert_eq!(median(&[10.0, 1.0, 3.0, 2.0]), Some(2.5));
+    }
+
+    #[test]
+    fn quantiles_follow_numpy() {
+        let v = [10.0, 1.0, 3.0, 2.0];
+        // numpy.quantile([1, 2, 3, 10], [0, 0.25, 0.5, 0.75, 1]) == [1, 1.75, 2.5, 4.75, 10]
+        let q: Vec<f64> = [0.0, 0.25, 0.5, 0.75, 1.0]
+            .iter()
+            .map(|&q| quantile(&v, q).unwrap())
+            .collect();
+        assert_eq!(q, vec![1.0, 1.75, 2.5, 4.75, 10.0]);
+        assert_eq!(quantile(&v, 0.5), median(&v));
+        assert_eq!(quantile(&[], 0.5), None);
+        assert_eq!(quantile(&v, 1.5), None);
     }
 
     #[test]

@@ -104,25 +104,25 @@ pub(crate) fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u
     let chosen: Vec<&twinfault_data::Trajectory> =
         real.trajectories.iter().step_by(step).take(count).collect();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    // Seconds per trajectory: the median round (the mean of the middle two for an even count),
-    // the fastest and the slowest.
+    // Seconds per trajectory: the median round (numpy's convention, `stats::median`), the
+    // fastest and the slowest.
     let of_rounds = if rounds == 1 {
         "1 round".to_string()
     } else {
         format!("median of {rounds} rounds")
     };
     let time = |f: &dyn Fn() -> Result<()>| -> Result<(f64, f64, f64)> {
-        let mut per_round = (0..rounds)
+        let per_round = (0..rounds)
             .map(|_| {
                 let start = Instant::now();
                 f()?;
                 Ok(start.elapsed().as_secs_f64() / chosen.len() as f64)
             })
             .collect::<Result<Vec<f64>>>()?;
-        per_round.sort_by(f64::total_cmp);
-        let (n, last) = (per_round.len(), per_round.len() - 1);
-        let median = (per_round[(n - 1) / 2] + per_round[n / 2]) / 2.0;
-        Ok((median, per_round[0], per_round[last]))
+        let median = twinfault_experiments::stats::median(&per_round).unwrap_or(f64::NAN);
+        let low = per_round.iter().copied().fold(f64::INFINITY, f64::min);
+        let high = per_round.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Ok((median, low, high))
     };
     let model = SurrogateModel::new(surrogate.to_step(twinfault_learn::Precision::F32));
     let input = SurrogateInput { diagnosed: m };

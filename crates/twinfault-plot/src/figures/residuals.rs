@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, VPos};
 use twinfault_experiments::results::{Metrics, Prediction, method};
+use twinfault_experiments::stats;
 
 use crate::draw::{
     CAPTION, COLUMN, DESC, LABEL, Mark, STROKE, TopLegend, colour, decades, font, log_tick,
@@ -95,17 +96,6 @@ fn collect(predictions: &[Prediction], metrics: Option<&Metrics>) -> Vec<SetResi
         }
     }
     out
-}
-
-/// Linear-interpolated quantile of sorted `v` (non-empty).
-fn quantile(v: &[f64], q: f64) -> f64 {
-    let pos = q * (v.len() - 1) as f64;
-    let (i, f) = (pos.floor() as usize, pos.fract());
-    if i + 1 < v.len() {
-        v[i] * (1.0 - f) + v[i + 1] * f
-    } else {
-        v[i]
-    }
 }
 
 /// Draws `residuals.png`; `None` without any bank residuals.
@@ -200,13 +190,12 @@ fn draw_set<DB: Backend>(root: &Area<DB>, area: &Area<DB>, r: &SetResiduals) -> 
             if vals.is_empty() {
                 continue;
             }
-            let mut v = vals.clone();
-            v.sort_by(f64::total_cmp);
             let c = colour(o);
             let x0 = g as f64 + 0.08 + o as f64 * bw;
             let (x1, xc) = (x0 + bw * 0.85, x0 + bw * 0.425);
-            let (q1, med, q3) = (quantile(&v, 0.25), quantile(&v, 0.5), quantile(&v, 0.75));
-            let (lo, hi) = (v[0], v[v.len() - 1]);
+            let q = |q| stats::quantile(vals, q).unwrap_or(f64::NAN);
+            let (q1, med, q3) = (q(0.25), q(0.5), q(0.75));
+            let (lo, hi) = (q(0.0), q(1.0));
             chart
                 .draw_series([
                     PathElement::new(vec![(xc, lo), (xc, hi)], c.stroke_width(2)),
