@@ -38,7 +38,11 @@ log "$(slurmctld -V)"
 
 log "building twinfault (release)"
 (cd "$repo" && cargo build --release -q -p twinfault)
-export TWINFAULT="$repo/target/release/twinfault"
+# Where cargo put it (CARGO_TARGET_DIR or a config's target-dir may move it out of the repo).
+target_dir=$(cd "$repo" && cargo metadata --format-version 1 --no-deps \
+    | python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
+export TWINFAULT="$target_dir/release/twinfault"
+[[ -x "$TWINFAULT" ]] || { echo "no binary at $TWINFAULT" >&2; exit 1; }
 
 # MUNGE authenticates slurmd and the commands to slurmctld.
 started_munge=0
@@ -134,7 +138,12 @@ collect=$(sed -E 's/.*collect job ([0-9]+).*/\1/' <<<"$submitted")
 squeue
 # Finished jobs stay in slurmctld's memory for MinJobAge (300 s), long enough to read their state.
 states() { scontrol show job "$1" -o | grep -o 'JobState=[A-Z_]*' | sort | uniq -c | tr -s ' '; }
-busy() { scontrol show job "$1" -o 2>/dev/null | grep -Eq 'JobState=(PENDING|RUNNING|COMPLETING|CONFIGURING)'; }
+# A job waits while it is pending or running; a collect job whose array failed waits forever
+# (DependencyNeverSatisfied), so it no longer counts.
+busy() {
+    scontrol show job "$1" -o 2>/dev/null | grep -v 'DependencyNeverSatisfied' \
+        | grep -Eq 'JobState=(PENDING|RUNNING|COMPLETING|CONFIGURING)'
+}
 started=$SECONDS
 while busy "$array" || busy "$collect"; do
     if (( SECONDS - started > 120 )) && ! scontrol show job "$array" -o | grep -vq 'JobState=PENDING'; then
@@ -151,7 +160,8 @@ done
 log "array job $array:$(states "$array"); collect job $collect:$(states "$collect")"
 for f in slurm-*.out; do echo "--- $f (last lines)"; tail -n 4 "$f"; done
 if ! scontrol show job "$collect" -o | grep -q 'JobState=COMPLETED'; then
-    echo "the collect job did not complete" >&2
+    scancel "$collect" 2>/dev/null || true
+    echo "the collect job did not complete (array job:$(states "$array"))" >&2
     exit 1
 fi
 name=$(basename "$(ls -d "$work"/cluster/results/*/ | head -1)")
