@@ -29,22 +29,44 @@ fn seed_study(s: &mut String, points: &[SweepPoint]) {
     {
         return;
     }
-    let mut groups: BTreeMap<(String, String, String), Vec<&SweepPoint>> = BTreeMap::new();
+    // A method depends on one of the seeds only: the surrogate banks on the surrogate's, the
+    // classifier on its own, the physics bank on neither. Points that differ only in a seed
+    // the method does not use are the same run of it, counted once.
+    let uses = |method: &str| -> (bool, bool) {
+        if method == crate::results::method::LSTM_CLASSIFIER {
+            (false, true)
+        } else if method.starts_with(crate::results::method::MEKF_SURROGATE) {
+            (true, false)
+        } else {
+            (false, false)
+        }
+    };
+    let mut groups: BTreeMap<(String, String, String), Vec<SweepPoint>> = BTreeMap::new();
     for p in points {
         let noise = format!("{:.2} mm", p.xyz_std * 1e3);
-        groups
+        let (surrogate, classifier) = uses(&p.method);
+        let run = SweepPoint {
+            surrogate_seed: p.surrogate_seed.filter(|_| surrogate),
+            classifier_seed: p.classifier_seed.filter(|_| classifier),
+            ..p.clone()
+        };
+        let group = groups
             .entry((p.set.clone(), noise, p.method.clone()))
-            .or_default()
-            .push(p);
+            .or_default();
+        if !group.iter().any(|q| {
+            (q.surrogate_seed, q.classifier_seed) == (run.surrogate_seed, run.classifier_seed)
+        }) {
+            group.push(run);
+        }
     }
     let _ = writeln!(s, "## Over the seeds\n");
     let _ = writeln!(
         s,
-        "Each point is the whole experiment with its own seeds (surrogate seed s, classifier seed c); mean ± sample standard deviation over the points.\n"
+        "Each point is the whole experiment with its own seeds; a method is counted once per seed it depends on (the surrogate banks on the surrogate seed s, the classifier on its seed c, the physics bank on neither). Mean ± sample standard deviation over those runs.\n"
     );
     let _ = writeln!(
         s,
-        "| test set | xyz noise | method | points | mean ± sd | min–max | per point |"
+        "| test set | xyz noise | method | runs | mean ± sd | min–max | per run |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     for ((set, noise, method), pts) in &groups {
@@ -62,7 +84,12 @@ fn seed_study(s: &mut String, points: &[SweepPoint]) {
                 if let Some(seed) = p.classifier_seed {
                     tag.push(format!("c{seed}"));
                 }
-                format!("{} {}/{}", tag.join(""), p.correct, p.n)
+                let tag = if tag.is_empty() {
+                    "all".into()
+                } else {
+                    tag.join("")
+                };
+                format!("{tag} {}/{}", p.correct, p.n)
             })
             .collect();
         let _ = writeln!(

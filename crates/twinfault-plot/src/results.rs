@@ -37,7 +37,9 @@ fn parse_json<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result
 ///
 /// `metrics.json` is required; `predictions.csv`, `timing.csv` and `traces.json` are optional
 /// and their figures are skipped when they are absent. A figure without any finite data to show
-/// (an empty trace, all values NaN) is skipped as well. Figures, each written atomically:
+/// (an empty trace, all values NaN) is skipped as well. A seed study (a sweep over seeds) draws
+/// only its traces' figures: its result is the spread over the seeds, a table in report.md.
+/// Figures, each written atomically:
 ///
 /// - `observers_<set>_<trajectory>.png` (traces): each observer's residual, the distance of its
 ///   one-step prediction from the observed position (mm), one panel per observer on a shared
@@ -98,18 +100,28 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
             keep(series::detection(&out, d)?);
         }
     }
-    for (set, t) in &metrics.test_sets {
-        for (method, m) in &t.methods {
-            keep(confusion::confusion(&out, set, t.n, &t.labels, method, m)?);
+    // A seed study's points (`SET@TAG`) differ by a seed only: its result is the spread over
+    // the seeds, report.md's table, not a figure per point and set (9 points x 3 sets make the
+    // per-set figures unreadable).
+    let seed_study = traces.as_ref().is_some_and(|tr| {
+        tr.sweep
+            .iter()
+            .any(|p| p.surrogate_seed.is_some() || p.classifier_seed.is_some())
+    });
+    if !seed_study {
+        for (set, t) in &metrics.test_sets {
+            for (method, m) in &t.methods {
+                keep(confusion::confusion(&out, set, t.n, &t.labels, method, m)?);
+            }
         }
-    }
-    keep(accuracy::accuracy(&out, &metrics)?);
-    keep(onset::onset(&out, &metrics)?);
-    if let Some(rows) = &timing_rows {
-        keep(timing::timing(&out, rows)?);
-    }
-    if let Some(rows) = &predictions {
-        keep(residuals::residuals(&out, rows, Some(&metrics))?);
+        keep(accuracy::accuracy(&out, &metrics)?);
+        keep(onset::onset(&out, &metrics)?);
+        if let Some(rows) = &timing_rows {
+            keep(timing::timing(&out, rows)?);
+        }
+        if let Some(rows) = &predictions {
+            keep(residuals::residuals(&out, rows, Some(&metrics))?);
+        }
     }
     if let Some(tr) = &traces {
         let mut per_source: BTreeMap<&str, usize> = BTreeMap::new();

@@ -345,16 +345,22 @@ fn malformed_inputs_are_errors_naming_the_file() {
     );
 }
 
-#[test]
-fn missing_optional_inputs_skip_only_their_figures() {
-    let root = tempfile::tempdir().unwrap();
-    write_json(&root.path().join(files::METRICS), &metrics()).unwrap();
-    let written = plot_results(root.path()).unwrap();
-    let mut names: Vec<String> = written
+/// The sorted file names of the PNG figures `plot_results` writes for `dir`.
+fn drawn(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = plot_results(dir)
+        .unwrap()
         .iter()
         .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
         .collect();
     names.sort();
+    names
+}
+
+#[test]
+fn missing_optional_inputs_skip_only_their_figures() {
+    let root = tempfile::tempdir().unwrap();
+    write_json(&root.path().join(files::METRICS), &metrics()).unwrap();
+    let names = drawn(root.path());
     let want: Vec<String> = expected()
         .into_iter()
         .map(|w| w.0)
@@ -537,4 +543,28 @@ fn detection_legend_lies_outside_the_plot() {
             "{entry} at y = {y} inside the plot's {top}..{bottom}"
         );
     }
+}
+
+#[test]
+fn a_seed_study_draws_only_its_traces_figures() {
+    let root = tempfile::tempdir().unwrap();
+    write_results(root.path());
+    let mut tr = traces();
+    for (i, p) in tr.sweep.iter_mut().enumerate() {
+        p.surrogate_seed = Some(i as u64);
+    }
+    write_json(&root.path().join(files::TRACES), &tr).unwrap();
+    let names = drawn(root.path());
+    // No per-set figure and no noise sweep: the spread over seeds is report.md's table.
+    let want: Vec<String> = expected()
+        .into_iter()
+        .map(|w| w.0)
+        .filter(|n| {
+            n.starts_with("observers_")
+                || n.starts_with("detection_")
+                || n.starts_with("surrogate_free_run")
+                || n == "fidelity.png"
+        })
+        .collect();
+    assert_eq!(names, want);
 }
