@@ -203,7 +203,7 @@ impl Progress {
     }
 
     /// One line per finished stage: whether it was computed or came from the cache.
-    fn stage(&self, name: &str, seconds: f64, outcome: &StageOutcome) {
+    pub(crate) fn stage(&self, name: &str, seconds: f64, outcome: &StageOutcome) {
         if self.quiet {
             return;
         }
@@ -286,7 +286,7 @@ pub fn run_shard(
 ) -> Result<ShardSummary, ExperimentError> {
     match &exp.config.sweep {
         Some(sweep) => crate::sweep::run_sweep_shard(exp, sweep, opts, shard),
-        None => generate_shard(exp, opts, shard),
+        None => crate::shard::generate_shard(exp, opts, shard),
     }
 }
 
@@ -314,7 +314,7 @@ pub fn collect(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, Experi
 }
 
 /// The generate stage's key: the robot, the twin, the labels, their count and the seed.
-fn generate_key(exp: &Experiment) -> String {
+pub(crate) fn generate_key(exp: &Experiment) -> String {
     let c = &exp.config;
     stage_key(
         "generate",
@@ -327,114 +327,6 @@ fn generate_key(exp: &Experiment) -> String {
             c.seed,
         ),
     )
-}
-
-/// What one shard's part of the generate stage records, beside its part file.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct PartMeta {
-    trajectories: usize,
-    wall_s: f64,
-    threads: usize,
-}
-
-/// Shard `shard`'s range of the twin dataset, as a part file of the generate stage.
-fn generate_shard(
-    exp: &Experiment,
-    opts: &RunOptions,
-    shard: Shard,
-) -> Result<ShardSummary, ExperimentError> {
-    let cache = Cache::new(opts.runs_dir.join("cache"));
-    let key = generate_key(exp);
-    let n = exp.conditions.len() * exp.config.dataset.per_label;
-    let range = crate::datasets::part_range(n, shard.index, shard.count);
-    let unit = format!(
-        "twin trajectories {}..{} of {n} (part {shard})",
-        range.start, range.end
-    );
-    let mut summary = ShardSummary {
-        shard,
-        units: vec![unit],
-        stages: Vec::new(),
-    };
-    if cache.is_complete("generate", &key) && !forced(opts, Stage::Generate) {
-        summary
-            .stages
-            .push(("generate".into(), 0.0, StageOutcome::Cached));
-        return Ok(summary);
-    }
-    let p = Progress { quiet: opts.quiet };
-    let t0 = Instant::now();
-    let parts = cache.parts_dir("generate", &key);
-    let bar = p.bar(range.len(), "generate");
-    let data = crate::datasets::generate_part(exp, shard.index, shard.count, &|| bar.inc(1));
-    bar.finish_and_clear();
-    let meta = PartMeta {
-        trajectories: data.trajectories.len(),
-        wall_s: t0.elapsed().as_secs_f64(),
-        threads: rayon::current_num_threads(),
-    };
-    write_json(
-        &parts.join(format!(
-            "meta-{:05}-of-{:05}.json",
-            shard.index, shard.count
-        )),
-        &meta,
-    )?;
-    data.write_part(&parts.join("dataset"), shard.index, shard.count)?;
-    let seconds = t0.elapsed().as_secs_f64();
-    p.stage("generate (part)", seconds, &StageOutcome::Computed);
-    summary
-        .stages
-        .push(("generate".into(), seconds, StageOutcome::Computed));
-    Ok(summary)
-}
-
-/// The twin dataset from the shards' part files of the generate stage, with its meta, when
-/// every part is there.
-fn assemble_parts(
-    exp: &Experiment,
-    parts: &Path,
-) -> Result<Option<(Dataset, GenerateMeta)>, ExperimentError> {
-    let dir = parts.join("dataset");
-    let files = match complete_parts(&dir) {
-        Ok(Some(files)) => files,
-        Ok(None) => return Ok(None),
-        Err(e) => {
-            // A run (not `collect`) does the whole stage itself rather than fail.
-            twinfault_data::log::event(
-                "parts",
-                &format!(
-                    "ignoring the shards' incomplete parts ({e}); generating every trajectory"
-                ),
-                &[],
-            );
-            return Ok(None);
-        }
-    };
-    let data = Dataset::read(&dir)?;
-    let mut wall = 0.0;
-    let mut core_seconds = 0.0;
-    let mut threads = 1;
-    for i in 0..files.len() {
-        let meta: PartMeta = crate::results::read_json(
-            &parts.join(format!("meta-{i:05}-of-{:05}.json", files.len())),
-        )?;
-        wall += meta.wall_s;
-        core_seconds += meta.wall_s * meta.threads as f64;
-        threads = threads.max(meta.threads);
-    }
-    let c = &exp.config;
-    let n = data.trajectories.len();
-    let simulated = n as f64 * c.twin.commands.steps() as f64 * c.twin.dt;
-    let meta = GenerateMeta {
-        trajectories: n,
-        simulated_s: simulated,
-        wall_s: wall,
-        threads,
-        real_time_factor: simulated / wall.max(f64::MIN_POSITIVE),
-        seconds_per_trajectory: core_seconds / n.max(1) as f64,
-    };
-    Ok(Some((data, meta)))
 }
 
 /// The datasets and models of one experiment after the training stages.
@@ -469,7 +361,7 @@ pub struct ClassifierStageMeta {
     pub test_counts: Vec<BTreeMap<String, (usize, usize)>>,
 }
 
-fn forced(opts: &RunOptions, stage: Stage) -> bool {
+pub(crate) fn forced(opts: &RunOptions, stage: Stage) -> bool {
     opts.force.iter().any(|&f| f <= stage)
 }
 
@@ -498,7 +390,7 @@ pub(crate) fn prepare(
     let (gen_dir, outcome) =
         cache.run("generate", &gen_key, forced(opts, Stage::Generate), |dir| {
             // Shards that generated the dataset in parts (`run --shard`) leave less to do.
-            if let Some((data, meta)) = assemble_parts(exp, &parts)? {
+            if let Some((data, meta)) = crate::shard::assemble_parts(exp, &parts)? {
                 p.say(format!(
                     "assembling the twin dataset from the shards' parts in {}",
                     parts.display()
@@ -767,7 +659,6 @@ pub(crate) fn evaluate_cached(
     opts: &RunOptions,
     cache: &Cache,
 ) -> Result<(Vec<(String, f64, StageOutcome)>, PathBuf, PathBuf), ExperimentError> {
-    let start = Instant::now();
     let p = Progress { quiet: opts.quiet };
     let prepared = prepare(exp, opts, cache)?;
     let c = &exp.config;
@@ -792,21 +683,8 @@ pub(crate) fn evaluate_cached(
         &eval_key,
         forced(opts, Stage::Evaluate),
         |dir| {
-            let mut output = evaluate_all(exp, &prepared, opts, &|_| true)?;
-            for (name, secs, outcome) in &stages {
-                output.metrics.stage_seconds.insert(name.clone(), *secs);
-                let cached = matches!(outcome, StageOutcome::Cached);
-                output.metrics.stage_cached.insert(name.clone(), cached);
-            }
-            output.metrics.stage_cached.insert("evaluate".into(), false);
-            output
-                .metrics
-                .stage_seconds
-                .insert("evaluate".into(), t0.elapsed().as_secs_f64());
-            output
-                .metrics
-                .stage_seconds
-                .insert("total_before_figures".into(), start.elapsed().as_secs_f64());
+            // The stage record is the publishing run's (see run_single).
+            let output = evaluate_all(exp, &prepared, opts, &|_| true)?;
             output.write(dir, exp)
         },
     )?;

@@ -7,9 +7,18 @@
 //! single process writes (timings aside).
 
 use std::fmt;
+use std::path::Path;
 use std::str::FromStr;
+use std::time::Instant;
 
-use crate::cache::StageOutcome;
+use serde::{Deserialize, Serialize};
+use twinfault_data::{Dataset, complete_parts};
+
+use crate::cache::{Cache, StageOutcome};
+use crate::config::Experiment;
+use crate::error::ExperimentError;
+use crate::results::write_json;
+use crate::runner::{GenerateMeta, Progress, RunOptions, Stage, forced, generate_key};
 
 /// Shard `index` of `count`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -92,6 +101,114 @@ impl fmt::Display for ShardSummary {
             self.shard.count
         )
     }
+}
+
+/// What one shard's part of the generate stage records, beside its part file.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PartMeta {
+    trajectories: usize,
+    wall_s: f64,
+    threads: usize,
+}
+
+/// Shard `shard`'s range of the twin dataset, as a part file of the generate stage.
+pub(crate) fn generate_shard(
+    exp: &Experiment,
+    opts: &RunOptions,
+    shard: Shard,
+) -> Result<ShardSummary, ExperimentError> {
+    let cache = Cache::new(opts.runs_dir.join("cache"));
+    let key = generate_key(exp);
+    let n = exp.conditions.len() * exp.config.dataset.per_label;
+    let range = crate::datasets::part_range(n, shard.index, shard.count);
+    let unit = format!(
+        "twin trajectories {}..{} of {n} (part {shard})",
+        range.start, range.end
+    );
+    let mut summary = ShardSummary {
+        shard,
+        units: vec![unit],
+        stages: Vec::new(),
+    };
+    if cache.is_complete("generate", &key) && !forced(opts, Stage::Generate) {
+        summary
+            .stages
+            .push(("generate".into(), 0.0, StageOutcome::Cached));
+        return Ok(summary);
+    }
+    let p = Progress { quiet: opts.quiet };
+    let t0 = Instant::now();
+    let parts = cache.parts_dir("generate", &key);
+    let bar = p.bar(range.len(), "generate");
+    let data = crate::datasets::generate_part(exp, shard.index, shard.count, &|| bar.inc(1));
+    bar.finish_and_clear();
+    let meta = PartMeta {
+        trajectories: data.trajectories.len(),
+        wall_s: t0.elapsed().as_secs_f64(),
+        threads: rayon::current_num_threads(),
+    };
+    write_json(
+        &parts.join(format!(
+            "meta-{:05}-of-{:05}.json",
+            shard.index, shard.count
+        )),
+        &meta,
+    )?;
+    data.write_part(&parts.join("dataset"), shard.index, shard.count)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    p.stage("generate (part)", seconds, &StageOutcome::Computed);
+    summary
+        .stages
+        .push(("generate".into(), seconds, StageOutcome::Computed));
+    Ok(summary)
+}
+
+/// The twin dataset from the shards' part files of the generate stage, with its meta, when
+/// every part is there.
+pub(crate) fn assemble_parts(
+    exp: &Experiment,
+    parts: &Path,
+) -> Result<Option<(Dataset, GenerateMeta)>, ExperimentError> {
+    let dir = parts.join("dataset");
+    let files = match complete_parts(&dir) {
+        Ok(Some(files)) => files,
+        Ok(None) => return Ok(None),
+        Err(e) => {
+            // A run (not `collect`) does the whole stage itself rather than fail.
+            twinfault_data::log::event(
+                "parts",
+                &format!(
+                    "ignoring the shards' incomplete parts ({e}); generating every trajectory"
+                ),
+                &[],
+            );
+            return Ok(None);
+        }
+    };
+    let data = Dataset::read(&dir)?;
+    let mut wall = 0.0;
+    let mut core_seconds = 0.0;
+    let mut threads = 1;
+    for i in 0..files.len() {
+        let meta: PartMeta = crate::results::read_json(
+            &parts.join(format!("meta-{i:05}-of-{:05}.json", files.len())),
+        )?;
+        wall += meta.wall_s;
+        core_seconds += meta.wall_s * meta.threads as f64;
+        threads = threads.max(meta.threads);
+    }
+    let c = &exp.config;
+    let n = data.trajectories.len();
+    let simulated = n as f64 * c.twin.commands.steps() as f64 * c.twin.dt;
+    let meta = GenerateMeta {
+        trajectories: n,
+        simulated_s: simulated,
+        wall_s: wall,
+        threads,
+        real_time_factor: simulated / wall.max(f64::MIN_POSITIVE),
+        seconds_per_trajectory: core_seconds / n.max(1) as f64,
+    };
+    Ok(Some((data, meta)))
 }
 
 #[cfg(test)]
