@@ -2,46 +2,22 @@
 //! healthy twin runs, then every bank selected and calibrated on the twin calibration split
 //! (see [`crate::selection`]); the result is `runs/NAME/models/bank.json`.
 
-use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{BankConfig, Calibration};
 use twinfault_learn::{Precision, Surrogate};
 
+use crate::artifacts::{BankModels, DetectorRow};
 use crate::config::Experiment;
+use crate::datasets::spread;
 use crate::error::ExperimentError;
 use crate::evaluate::{
     PhysicsInput, SurrogateInput, bank_modes, bank_predictions, calibrate_bank,
     one_step_error_variance, onset_stats, run_bank, surrogate_hold_values,
 };
-use crate::evaluate_stage::spread;
 use crate::models::{PhysicsModel, SurrogateModel};
 use crate::results::method;
-use crate::runner::{BankModels, Steps};
 use crate::selection::{BankGrid, GridPoint, SelectionContext, SelectionTables, select_bank};
-
-/// One clip of the augmented bank's likelihood-ratio detector, tried on the twin calibration split
-/// with the bank's kept noise, trim and rule.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DetectorRow {
-    /// The clip `a` of the per-step likelihood ratios.
-    pub llr_clip: f64,
-    /// The alarm level calibrated on the healthy calibration runs at this clip.
-    pub threshold: f64,
-    /// Faulty calibration runs with an alarm.
-    pub detected: usize,
-    /// Faulty calibration runs.
-    pub faulty: usize,
-    /// Healthy calibration runs with an alarm (in-sample: their maxima set the level).
-    pub healthy_alarms: usize,
-    /// Healthy calibration runs.
-    pub healthy: usize,
-    /// Median over detected faulty runs of the alarm time minus the true onset (s).
-    pub median_delay_s: Option<f64>,
-    /// Correct decisions on the calibration split under the kept rule.
-    pub correct: usize,
-    /// Whether this clip was kept.
-    pub chosen: bool,
-}
+use crate::stage::Steps;
 
 /// Keeps the likelihood-ratio clip of `clips` that detects the most faulty runs of `all` at the
 /// alarm level calibrated on `healthy` (ties: the shorter median delay, then the earlier clip),

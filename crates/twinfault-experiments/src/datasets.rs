@@ -211,3 +211,26 @@ pub fn split(trajectories: &[Trajectory], exp: &Experiment) -> Splits {
     }
     out
 }
+
+/// At most `max` trajectories, taken evenly over the labels in order.
+pub(crate) fn spread<'a>(
+    trajectories: &[&'a Trajectory],
+    labels: &[u8],
+    max: usize,
+) -> Vec<&'a Trajectory> {
+    if trajectories.len() <= max {
+        return trajectories.to_vec();
+    }
+    let per = (max / labels.len().max(1)).max(1);
+    let mut out = Vec::new();
+    for &l in labels {
+        out.extend(
+            trajectories
+                .iter()
+                .filter(|t| t.label == l)
+                .take(per)
+                .copied(),
+        );
+    }
+    out
+}

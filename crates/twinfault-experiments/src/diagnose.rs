@@ -5,10 +5,10 @@ use std::path::Path;
 use twinfault_data::{Dataset, Trajectory};
 use twinfault_learn::{Precision, Surrogate};
 
+use crate::artifacts::{BANK_FILE, BankModels, SURROGATE_DIR};
 use crate::error::ExperimentError;
 use crate::evaluate::{SurrogateInput, UNDECIDED, mode_label, numerical_flag, run_bank};
 use crate::models::SurrogateModel;
-use crate::runner::{BANK_FILE, BankModels, SURROGATE_DIR};
 
 /// One row of the diagnosis table.
 #[derive(Debug, Clone, PartialEq)]

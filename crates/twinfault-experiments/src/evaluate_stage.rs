@@ -10,7 +10,7 @@ use twinfault_filter::{BankConfig, DecisionRule};
 use twinfault_learn::{Precision, surrogate_metrics};
 
 use crate::config::Experiment;
-use crate::datasets::{real_conditions, split};
+use crate::datasets::{real_conditions, split, spread};
 use crate::error::ExperimentError;
 use crate::evaluate::{
     PhysicsInput, SurrogateInput, UNDECIDED, bank_predictions, count_flags, detection_trace,
@@ -19,11 +19,12 @@ use crate::evaluate::{
 };
 use crate::fidelity::fidelity;
 use crate::models::{PhysicsModel, SurrogateModel};
+use crate::prepare::Prepared;
 use crate::results::{
     FreeRunTrace, Metrics, Prediction, TestSetMetrics, Timing, Traces, files, method,
     parse_predictions_csv, parse_timing_csv, predictions_csv, read_json, timing_csv, write_json,
 };
-use crate::runner::{Prepared, Progress, RunOptions};
+use crate::stage::{Progress, RunOptions};
 
 /// Everything `evaluate` produces before it is written.
 pub(crate) struct Output {
@@ -517,29 +518,6 @@ fn protocol_counts(
 
 fn mean_seconds(verdicts: &[crate::evaluate::BankVerdict]) -> f64 {
     verdicts.iter().map(|v| v.seconds).sum::<f64>() / verdicts.len().max(1) as f64
-}
-
-/// At most `max` trajectories, taken evenly over the labels in order.
-pub(crate) fn spread<'a>(
-    trajectories: &[&'a Trajectory],
-    labels: &[u8],
-    max: usize,
-) -> Vec<&'a Trajectory> {
-    if trajectories.len() <= max {
-        return trajectories.to_vec();
-    }
-    let per = (max / labels.len().max(1)).max(1);
-    let mut out = Vec::new();
-    for &l in labels {
-        out.extend(
-            trajectories
-                .iter()
-                .filter(|t| t.label == l)
-                .take(per)
-                .copied(),
-        );
-    }
-    out
 }
 
 fn free_run_trace(

@@ -3,6 +3,7 @@
 //! filter models (surrogate and physics twin), metrics and results files.
 #![warn(missing_docs)]
 
+pub mod artifacts;
 pub mod cache;
 mod calibrate_stage;
 pub mod compare;
@@ -14,16 +15,20 @@ pub mod evaluate;
 mod evaluate_stage;
 pub mod fidelity;
 pub mod models;
+mod pipeline;
+mod prepare;
 pub mod report;
 pub mod results;
 pub mod runner;
 pub mod selection;
 pub mod servo_fit;
 pub mod shard;
+pub mod stage;
 pub mod stats;
 pub mod sweep;
 
 pub use config::{Experiment, ExperimentConfig};
 pub use error::ExperimentError;
-pub use runner::{RunOptions, RunSummary, Stage, collect, run, run_shard};
+pub use runner::{collect, run, run_shard};
 pub use shard::{Shard, ShardSummary};
+pub use stage::{RunOptions, RunSummary, Stage};

@@ -14,11 +14,12 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use twinfault_data::{Dataset, complete_parts};
 
+use crate::artifacts::GenerateMeta;
 use crate::cache::{Cache, StageOutcome};
 use crate::config::Experiment;
 use crate::error::ExperimentError;
 use crate::results::write_json;
-use crate::runner::{GenerateMeta, Progress, RunOptions, Stage, forced, generate_key};
+use crate::stage::{Progress, RunOptions, Stage, forced, generate_key};
 
 /// Shard `index` of `count`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

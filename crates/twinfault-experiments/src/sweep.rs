@@ -13,9 +13,10 @@ use crate::cache::{Cache, StageOutcome};
 use crate::config::{Experiment, SweepSection};
 use crate::error::ExperimentError;
 use crate::evaluate_stage::Output;
+use crate::pipeline::evaluate_cached;
 use crate::results::{Metrics, SweepPoint, Traces};
-use crate::runner::{RunOptions, RunSummary, evaluate_cached};
 use crate::shard::{Shard, ShardSummary};
+use crate::stage::{RunOptions, RunSummary};
 
 /// One point of a sweep: the experiment it runs and the values that make it.
 #[derive(Debug, Clone)]

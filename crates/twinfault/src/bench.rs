@@ -73,9 +73,9 @@ fn print_model_share(what: &str, p: &ModelProfile, trajectories: usize, bank_sec
 }
 
 pub(crate) fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u32) -> Result<()> {
+    use twinfault_experiments::artifacts::{BANK_FILE, BankModels, SURROGATE_DIR};
     use twinfault_experiments::evaluate::{PhysicsInput, SurrogateInput, run_bank};
     use twinfault_experiments::models::{PhysicsModel, SurrogateModel};
-    use twinfault_experiments::runner::{BANK_FILE, BankModels, SURROGATE_DIR};
 
     let exp = ExperimentConfig::load(config)?;
     let models = runs_dir.join(&exp.config.name).join("models");
