@@ -9,6 +9,7 @@ use twinfault_filter::{BankConfig, Calibration};
 
 use crate::error::ExperimentError;
 use crate::selection::{ClipRow, SelectionRow};
+pub use twinfault_results::{DetectorRow, GenerateMeta};
 
 /// The trained bank as `runs/NAME/models/bank.json`: what `twinfault diagnose` loads.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -52,23 +53,6 @@ pub(crate) fn read_meta<T: serde::de::DeserializeOwned>(dir: &Path) -> Result<T,
     crate::results::read_json(&dir.join("meta.json"))
 }
 
-/// Generation speed, saved with the dataset.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct GenerateMeta {
-    /// Trajectories simulated.
-    pub trajectories: usize,
-    /// Simulated seconds.
-    pub simulated_s: f64,
-    /// Wall seconds.
-    pub wall_s: f64,
-    /// Threads used.
-    pub threads: usize,
-    /// Simulated seconds per wall second.
-    pub real_time_factor: f64,
-    /// Single-core seconds per trajectory (wall × threads / trajectories).
-    pub seconds_per_trajectory: f64,
-}
-
 /// What the classifier stage keeps besides the model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ClassifierStageMeta {
@@ -82,28 +66,4 @@ pub struct ClassifierStageMeta {
     pub kept_seed: u64,
     /// Per seed, per test set: (correct, n).
     pub test_counts: Vec<BTreeMap<String, (usize, usize)>>,
-}
-
-/// One clip of the augmented bank's likelihood-ratio detector, tried on the twin calibration split
-/// with the bank's kept noise, trim and rule.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DetectorRow {
-    /// The clip `a` of the per-step likelihood ratios.
-    pub llr_clip: f64,
-    /// The alarm level calibrated on the healthy calibration runs at this clip.
-    pub threshold: f64,
-    /// Faulty calibration runs with an alarm.
-    pub detected: usize,
-    /// Faulty calibration runs.
-    pub faulty: usize,
-    /// Healthy calibration runs with an alarm (in-sample: their maxima set the level).
-    pub healthy_alarms: usize,
-    /// Healthy calibration runs.
-    pub healthy: usize,
-    /// Median over detected faulty runs of the alarm time minus the true onset (s).
-    pub median_delay_s: Option<f64>,
-    /// Correct decisions on the calibration split under the kept rule.
-    pub correct: usize,
-    /// Whether this clip was kept.
-    pub chosen: bool,
 }

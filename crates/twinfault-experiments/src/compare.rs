@@ -86,7 +86,7 @@ fn read(dir: &Path) -> Result<Vec<Prediction>, ExperimentError> {
             e,
         )
     })?;
-    parse_predictions_csv(&text, &path)
+    Ok(parse_predictions_csv(&text, &path)?)
 }
 
 type Keyed<'a> = BTreeMap<(&'a str, &'a str), BTreeMap<u32, &'a Prediction>>;

@@ -4,6 +4,7 @@ use std::path::Path;
 
 use twinfault_data::{Dataset, Trajectory};
 use twinfault_learn::{Precision, Surrogate};
+use twinfault_results::csv_text;
 
 use crate::artifacts::{BANK_FILE, BankModels, SURROGATE_DIR};
 use crate::error::ExperimentError;
@@ -129,35 +130,27 @@ pub fn diagnose(
 
 /// The diagnosis table as CSV.
 pub fn diagnosis_csv(observers: &[String], rows: &[DiagnosisRow]) -> String {
-    let mut s = String::from("trajectory,true_label,predicted_label");
-    for o in observers {
-        s.push_str(&format!(",rmse_mm_{o}"));
-    }
-    s.push_str(",detection_s,onset_estimate_s");
-    for o in observers {
-        s.push_str(&format!(",p_{o}"));
-    }
-    s.push_str(",flag\n");
+    let mut header: Vec<String> = ["trajectory", "true_label", "predicted_label"]
+        .map(String::from)
+        .to_vec();
+    header.extend(observers.iter().map(|o| format!("rmse_mm_{o}")));
+    header.extend(["detection_s", "onset_estimate_s"].map(String::from));
+    header.extend(observers.iter().map(|o| format!("p_{o}")));
+    header.push("flag".into());
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.2}"));
-    for r in rows {
-        s.push_str(&format!(
-            "{},{},{}",
-            r.trajectory,
-            r.true_label.as_deref().unwrap_or(""),
-            r.predicted_label
-        ));
-        for v in &r.rmse {
-            s.push_str(&format!(",{:.4}", v * 1e3));
-        }
-        s.push_str(&format!(
-            ",{},{}",
-            opt(r.detection_s),
-            opt(r.onset_estimate_s)
-        ));
-        for p in &r.probabilities {
-            s.push_str(&format!(",{p:.4}"));
-        }
-        s.push_str(&format!(",{}\n", r.flag.replace(',', ";")));
-    }
-    s
+    csv_text(
+        &header,
+        rows.iter().map(|r| {
+            let mut row = vec![
+                r.trajectory.to_string(),
+                r.true_label.clone().unwrap_or_default(),
+                r.predicted_label.clone(),
+            ];
+            row.extend(r.rmse.iter().map(|v| format!("{:.4}", v * 1e3)));
+            row.extend([opt(r.detection_s), opt(r.onset_estimate_s)]);
+            row.extend(r.probabilities.iter().map(|p| format!("{p:.4}")));
+            row.push(r.flag.clone());
+            row
+        }),
+    )
 }

@@ -78,6 +78,9 @@ pub enum ExperimentError {
         /// What is wrong.
         problem: String,
     },
+    /// A results file could not be read or written.
+    #[error(transparent)]
+    Results(#[from] twinfault_results::ResultsError),
     /// `collect` needs a stage that no shard has computed.
     #[error("{what}: not computed yet (no complete {dir}); {hint}")]
     NotComputed {

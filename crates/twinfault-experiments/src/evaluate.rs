@@ -3,7 +3,6 @@
 use std::time::Instant;
 
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, Covariance, DetectionStatistic, Diagnosis,
@@ -11,7 +10,8 @@ use twinfault_filter::{
 };
 
 use crate::error::ExperimentError;
-use crate::results::{DetectionTrace, MethodMetrics, ObserverTrace, Prediction};
+use crate::results::{DetectionTrace, MethodMetrics, NumericalFlags, ObserverTrace, Prediction};
+pub use twinfault_results::{OnlineStats, OnsetStats};
 
 /// The label a bank mode stands for: nominal → healthy, motor k stuck → label k, motor k offset
 /// → motor k steady-state error.
@@ -339,10 +339,7 @@ pub fn count_flags(metrics: &mut MethodMetrics, rows: &[Prediction]) {
             .iter()
             .filter(|r| r.predicted_label == UNDECIDED)
             .count();
-        metrics.extra.insert(
-            "numerical_flags".into(),
-            serde_json::json!({ "flagged": flagged, "undecided": undecided }),
-        );
+        metrics.extra.numerical_flags = Some(NumericalFlags { flagged, undecided });
     }
 }
 
@@ -364,63 +361,13 @@ pub fn metrics_from_pairs(
     let outside = pairs.iter().filter(|(_, p)| *p >= n_labels).count();
     if outside > 0 {
         // Still part of n; counted wrong, not in the matrix.
-        m.extra.insert(
-            "predicted_outside_labels".into(),
-            serde_json::json!(outside),
-        );
+        m.extra.predicted_outside_labels = Some(outside);
         let n = pairs.len();
         m.accuracy = m.correct as f64 / n as f64;
         let (lo, hi) = crate::results::wilson_interval(m.correct, n);
         m.accuracy_ci95 = [lo, hi];
     }
     m
-}
-
-/// Onset-estimate and detection-delay statistics over faulty trajectories (seconds).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct OnsetStats {
-    /// Faulty trajectories detected.
-    pub detected: usize,
-    /// Faulty trajectories in the set.
-    pub faulty: usize,
-    /// Median |onset estimate − true onset| (s) over the faulty trajectories with an onset
-    /// estimate (detected or not: a bank whose onset does not come from its alarm dates every
-    /// run).
-    pub median_onset_error_s: Option<f64>,
-    /// Faulty trajectories with an onset estimate.
-    #[serde(default)]
-    pub dated: usize,
-    /// Median detection delay after the true onset (s).
-    pub median_detection_delay_s: Option<f64>,
-    /// Healthy trajectories with an alarm (false alarms).
-    #[serde(default)]
-    pub healthy_alarms: usize,
-    /// Healthy trajectories in the set.
-    #[serde(default)]
-    pub healthy: usize,
-}
-
-/// What the online bank (samples one at a time) decided on a test set, and when.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct OnlineStats {
-    /// Faulty trajectories.
-    pub faulty: usize,
-    /// Of them, detected by the windowed residual before the end of the run.
-    pub detected: usize,
-    /// Median time of that detection after the true onset (s).
-    pub median_detection_delay_s: Option<f64>,
-    /// Faulty trajectories whose early-isolation rule named a mode before the end of the run.
-    pub isolated_early: usize,
-    /// Of them, the mode named was the true one.
-    pub isolated_early_correct: usize,
-    /// Median time of the isolation decision after the true onset (s).
-    pub median_isolation_delay_s: Option<f64>,
-    /// Healthy trajectories.
-    pub healthy: usize,
-    /// Of them, with an online alarm (false alarms).
-    pub healthy_alarms: usize,
-    /// Trajectories whose final diagnosis (at the last sample) is correct.
-    pub final_correct: usize,
 }
 
 /// Runs `config`'s bank online over `trajectories` (all cores, one bank per task): every sample

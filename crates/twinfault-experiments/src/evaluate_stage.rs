@@ -21,7 +21,8 @@ use crate::fidelity::fidelity;
 use crate::models::{PhysicsModel, SurrogateModel};
 use crate::prepare::Prepared;
 use crate::results::{
-    FreeRunTrace, Metrics, Prediction, TestSetMetrics, Timing, Traces, files, method,
+    CalibrationSummary, DecisionRules, FidelitySummary, FreeRunTrace, Metrics, Prediction,
+    ProtocolCounts, SurrogateSummary, TestSetMetrics, Timing, Traces, TwinSummary, files, method,
     parse_predictions_csv, parse_timing_csv, predictions_csv, read_json, timing_csv, write_json,
 };
 use crate::stage::{Progress, RunOptions};
@@ -160,14 +161,8 @@ pub(crate) fn evaluate_all(
             );
             let mut metrics = metrics_from_pairs(&pairs, labels.len(), secs);
             count_flags(&mut metrics, &rows);
-            metrics.extra.insert(
-                "onset".into(),
-                serde_json::to_value(onset_stats(&rows)).expect("serializable"),
-            );
-            metrics.extra.insert(
-                "protocols".into(),
-                protocol_counts(&cfg, trajectories, &verdicts, m),
-            );
+            metrics.extra.onset = Some(onset_stats(&rows));
+            metrics.extra.protocols = Some(protocol_counts(&cfg, trajectories, &verdicts, m));
             // The online bank starts its stuck observers at the alarm (never at a known onset).
             if !known && cfg.onset == twinfault_filter::OnsetSource::Detection {
                 let online = online_stats(
@@ -178,10 +173,7 @@ pub(crate) fn evaluate_all(
                     c.twin.dt,
                     trajectories,
                 )?;
-                metrics.extra.insert(
-                    "online".into(),
-                    serde_json::to_value(online).expect("serializable"),
-                );
+                metrics.extra.online = Some(online);
             }
             methods.insert(name.to_string(), metrics);
             timing.push(Timing {
@@ -244,18 +236,9 @@ pub(crate) fn evaluate_all(
             );
             let mut metrics = metrics_from_pairs(&pairs, labels.len(), secs);
             count_flags(&mut metrics, &rows);
-            metrics.extra.insert(
-                "evaluated_trajectories".into(),
-                serde_json::json!(chosen.len()),
-            );
-            metrics.extra.insert(
-                "onset".into(),
-                serde_json::to_value(onset_stats(&rows)).expect("serializable"),
-            );
-            metrics.extra.insert(
-                "protocols".into(),
-                protocol_counts(cfg, &chosen, &verdicts, m),
-            );
+            metrics.extra.evaluated_trajectories = Some(chosen.len());
+            metrics.extra.onset = Some(onset_stats(&rows));
+            metrics.extra.protocols = Some(protocol_counts(cfg, &chosen, &verdicts, m));
             methods.insert(method::MEKF_PHYSICS.to_string(), metrics);
             timing.push(Timing {
                 what: method::MEKF_PHYSICS.into(),
@@ -330,24 +313,12 @@ pub(crate) fn evaluate_all(
             } else {
                 0.0
             };
-            metrics
-                .extra
-                .insert("accuracy_mean".into(), serde_json::json!(mean));
-            metrics
-                .extra
-                .insert("accuracy_sd".into(), serde_json::json!(sd));
-            metrics
-                .extra
-                .insert("seeds".into(), serde_json::json!(per_seed));
-            metrics
-                .extra
-                .insert("seed_values".into(), serde_json::json!(meta.seeds));
-            metrics
-                .extra
-                .insert("seed_counts".into(), serde_json::json!(counts));
-            metrics
-                .extra
-                .insert("kept_seed".into(), serde_json::json!(meta.kept_seed));
+            metrics.extra.accuracy_mean = Some(mean);
+            metrics.extra.accuracy_sd = Some(sd);
+            metrics.extra.seeds = Some(per_seed);
+            metrics.extra.seed_values = Some(meta.seeds.clone());
+            metrics.extra.seed_counts = Some(counts);
+            metrics.extra.kept_seed = Some(meta.kept_seed);
             methods.insert(method::LSTM_CLASSIFIER.to_string(), metrics);
             timing.push(Timing {
                 what: method::LSTM_CLASSIFIER.into(),
@@ -391,15 +362,15 @@ pub(crate) fn evaluate_all(
         .filter(|t| t.label == 0)
         .collect();
     let horizon = c.twin.commands.steps() as f64 * c.twin.dt;
-    let mut one_step = serde_json::Map::new();
-    let mut free_run = serde_json::Map::new();
+    let mut one_step = BTreeMap::new();
+    let mut free_run = BTreeMap::new();
     for (name, set) in [("twin", &twin_clean), ("twin_test", &twin_healthy)] {
         if set.is_empty() {
             continue;
         }
         let metrics = surrogate_metrics(&step, set, horizon)?;
-        one_step.insert(name.into(), serde_json::json!(metrics.one_step_rmse_mm));
-        free_run.insert(name.into(), serde_json::json!(metrics.free_run_rmse_mm));
+        one_step.insert(name.into(), metrics.one_step_rmse_mm);
+        free_run.insert(name.into(), metrics.free_run_rmse_mm);
     }
     if let Some(t) = twin_clean.first().or(twin_healthy.first()) {
         traces.free_runs.push(free_run_trace("twin", t, &step, m));
@@ -414,14 +385,8 @@ pub(crate) fn evaluate_all(
     let mut fid = None;
     if let Some(real_healthy) = real_healthy.filter(|v| !v.is_empty()) {
         let rm = surrogate_metrics(&step, &real_healthy, horizon)?;
-        one_step.insert(
-            "real_healthy".into(),
-            serde_json::json!(rm.one_step_rmse_mm),
-        );
-        free_run.insert(
-            "real_healthy".into(),
-            serde_json::json!(rm.free_run_rmse_mm),
-        );
+        one_step.insert("real_healthy".into(), rm.one_step_rmse_mm);
+        free_run.insert("real_healthy".into(), rm.free_run_rmse_mm);
         traces
             .free_runs
             .push(free_run_trace("real", &real_healthy[0], &step, m));
@@ -431,52 +396,54 @@ pub(crate) fn evaluate_all(
     // The banks run the f32 step; the f64 one is timed for comparison.
     let timing_step = prepared.surrogate.time_step_us(Precision::F32);
     let timing_step_f64 = prepared.surrogate.time_step_us(Precision::F64);
-    let surrogate_json = serde_json::json!({
-        "one_step_rmse_mm": one_step,
-        "free_run_rmse_mm": free_run,
-        "free_run_horizon_s": horizon,
-        "step_us": timing_step.step_us,
-        "step_only_us": timing_step.step_only_us,
-        "step_burn_us": timing_step.step_burn_us,
-        "step_precision": "f32",
-        "step_f64_us": timing_step_f64.step_us,
-        "step_only_f64_us": timing_step_f64.step_only_us,
-        "hidden_size": step.hidden_size(),
-        "layers": step.layers(),
-        "training": prepared.surrogate_training,
-    });
-    let twin_json = serde_json::json!({
-        "generation": prepared.generate_meta,
-        "simulink_seconds_per_trajectory": 8.0 * 3600.0 / 3600.0,
-        "fidelity": fid.as_ref().map(|f| serde_json::json!({
-            "joint_rmse_deg": f.joint_rmse_deg,
-            "xyz_rmse_mm": f.xyz_rmse_mm,
-            "runs": f.runs.len(),
-        })),
-    });
+    let surrogate_summary = SurrogateSummary {
+        one_step_rmse_mm: one_step,
+        free_run_rmse_mm: free_run,
+        free_run_horizon_s: horizon,
+        step_us: timing_step.step_us,
+        step_only_us: timing_step.step_only_us,
+        step_burn_us: timing_step.step_burn_us,
+        step_precision: "f32".into(),
+        step_f64_us: timing_step_f64.step_us,
+        step_only_f64_us: timing_step_f64.step_only_us,
+        hidden_size: step.hidden_size(),
+        layers: step.layers(),
+        training: Some(prepared.surrogate_training.clone()),
+    };
+    let twin_summary = TwinSummary {
+        generation: Some(prepared.generate_meta.clone()),
+        simulink_seconds_per_trajectory: Some(8.0 * 3600.0 / 3600.0),
+        fidelity: fid.as_ref().map(|f| FidelitySummary {
+            joint_rmse_deg: f.joint_rmse_deg.clone(),
+            xyz_rmse_mm: f.xyz_rmse_mm,
+            runs: f.runs.len(),
+        }),
+        ..TwinSummary::default()
+    };
     traces.fidelity = fid;
-    let calibration_json = serde_json::json!({
-        "mekf_surrogate": prepared.bank.calibration,
-        "mekf_surrogate_augmented": prepared.bank.augmented_calibration,
-        "mekf_physics": prepared.bank.physics_calibration,
-        "surrogate_process_noise_variance": prepared.bank.surrogate_q,
-        "selection_on_twin_calibration_split": prepared.bank.selection,
-        "detector_selection_on_twin_calibration_split": prepared.bank.detector_selection,
-        "margin_clip_selection_on_twin_calibration_split": prepared.bank.margin_clips,
-        "decision_rules": {
-            "mekf_surrogate": prepared.bank.standard.decision,
-            "mekf_surrogate_augmented": prepared.bank.augmented.as_ref().map(|b| b.decision),
-            "mekf_physics": prepared.bank.physics.as_ref().map(|b| b.decision),
+    let bank = &prepared.bank;
+    let calibration = CalibrationSummary {
+        mekf_surrogate: bank.calibration,
+        mekf_surrogate_augmented: bank.augmented_calibration,
+        mekf_physics: bank.physics_calibration,
+        surrogate_process_noise_variance: bank.surrogate_q.clone(),
+        selection_on_twin_calibration_split: bank.selection.clone(),
+        detector_selection_on_twin_calibration_split: bank.detector_selection.clone(),
+        margin_clip_selection_on_twin_calibration_split: bank.margin_clips.clone(),
+        decision_rules: DecisionRules {
+            mekf_surrogate: bank.standard.decision,
+            mekf_surrogate_augmented: bank.augmented.as_ref().map(|b| b.decision),
+            mekf_physics: bank.physics.as_ref().map(|b| b.decision),
         },
-        "cache_keys": prepared.keys,
-    });
+        cache_keys: prepared.keys.clone(),
+    };
     Ok(Output {
         metrics: Metrics {
             experiment: c.name.clone(),
             test_sets,
-            surrogate: surrogate_json,
-            twin: twin_json,
-            calibration: calibration_json,
+            surrogate: surrogate_summary,
+            twin: twin_summary,
+            calibration: Some(calibration),
             stage_seconds: BTreeMap::new(),
             stage_cached: BTreeMap::new(),
             version: env!("CARGO_PKG_VERSION").to_string(),
@@ -495,7 +462,7 @@ fn protocol_counts(
     trajectories: &[&Trajectory],
     verdicts: &[crate::evaluate::BankVerdict],
     m: usize,
-) -> serde_json::Value {
+) -> ProtocolCounts {
     let count = |rule: DecisionRule| {
         trajectories
             .iter()
@@ -508,12 +475,12 @@ fn protocol_counts(
             })
             .count()
     };
-    serde_json::json!({
-        "detect_then_isolate": count(DecisionRule::Threshold),
-        "argmin_all": count(DecisionRule::ArgminAll),
-        "n": trajectories.len(),
-        "kept": cfg.decision,
-    })
+    ProtocolCounts {
+        detect_then_isolate: count(DecisionRule::Threshold),
+        argmin_all: count(DecisionRule::ArgminAll),
+        n: trajectories.len(),
+        kept: cfg.decision,
+    }
 }
 
 fn mean_seconds(verdicts: &[crate::evaluate::BankVerdict]) -> f64 {

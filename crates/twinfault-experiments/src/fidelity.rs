@@ -2,54 +2,11 @@
 //! noise), compared with what the robot measured. A measurement of the sim-to-real gap — nothing
 //! is fitted to it.
 
-use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Dataset};
 use twinfault_twin::replay;
 
 use crate::config::Experiment;
-
-/// Replay error of one real run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FidelityRow {
-    /// Trajectory id of the real run.
-    pub trajectory: u32,
-    /// RMSE per diagnosed joint (degrees).
-    pub joint_rmse_deg: Vec<f64>,
-    /// RMSE of the end-effector position (mm, Euclidean per step).
-    pub xyz_rmse_mm: f64,
-}
-
-/// The fidelity report.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Fidelity {
-    /// One row per healthy real run.
-    pub runs: Vec<FidelityRow>,
-    /// Over all runs: RMSE per joint (degrees).
-    pub joint_rmse_deg: Vec<f64>,
-    /// Over all runs: end-effector RMSE (mm).
-    pub xyz_rmse_mm: f64,
-    /// The run drawn in the figure, with time, measured and replayed joints (rad) and xyz (m).
-    pub example: FidelityTrace,
-}
-
-/// One run, measured and replayed, for the figure.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-pub struct FidelityTrace {
-    /// Trajectory id.
-    pub trajectory: u32,
-    /// Time (s).
-    pub t: Vec<f64>,
-    /// Measured joint angles, per diagnosed joint (rad).
-    pub real_joints: Vec<Vec<f64>>,
-    /// Replayed joint angles (rad).
-    pub twin_joints: Vec<Vec<f64>>,
-    /// Commands (rad).
-    pub commands: Vec<Vec<f64>>,
-    /// Measured xyz (m).
-    pub real_xyz: Vec<[f64; 3]>,
-    /// Replayed xyz (m).
-    pub twin_xyz: Vec<[f64; 3]>,
-}
+pub use twinfault_results::{Fidelity, FidelityRow, FidelityTrace};
 
 /// Replays every healthy run of `real` in the twin and measures the gap.
 pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
@@ -119,34 +76,5 @@ pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
             .collect(),
         xyz_rmse_mm: (xyz_sse / denom).sqrt() * 1e3,
         example,
-    }
-}
-
-impl Fidelity {
-    /// The per-run table as CSV (one row per run and an `all` row).
-    pub fn to_csv(&self) -> String {
-        let m = self.joint_rmse_deg.len();
-        let mut s = String::from("run");
-        for j in 1..=m {
-            s.push_str(&format!(",joint_{j}_rmse_deg"));
-        }
-        s.push_str(",xyz_rmse_mm\n");
-        let row = |s: &mut String, name: &str, joints: &[f64], xyz: f64| {
-            s.push_str(name);
-            for v in joints {
-                s.push_str(&format!(",{v:.4}"));
-            }
-            s.push_str(&format!(",{xyz:.3}\n"));
-        };
-        for r in &self.runs {
-            row(
-                &mut s,
-                &r.trajectory.to_string(),
-                &r.joint_rmse_deg,
-                r.xyz_rmse_mm,
-            );
-        }
-        row(&mut s, "all", &self.joint_rmse_deg, self.xyz_rmse_mm);
-        s
     }
 }

@@ -24,8 +24,9 @@ pub mod selection;
 pub mod servo_fit;
 pub mod shard;
 pub mod stage;
-pub mod stats;
 pub mod sweep;
+
+pub use twinfault_results::stats;
 
 pub use config::{Experiment, ExperimentConfig};
 pub use error::ExperimentError;

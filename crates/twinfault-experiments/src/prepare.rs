@@ -15,7 +15,7 @@ use crate::calibrate_stage::calibrate_all;
 use crate::config::Experiment;
 use crate::datasets::{generate, import_real, real_conditions, real_set_name, split};
 use crate::error::ExperimentError;
-use crate::results::write_json;
+use crate::results::{TrainingSummary, write_json};
 use crate::stage::{Progress, RunOptions, Stage, forced, generate_key};
 
 /// The datasets and models of one experiment after the training stages.
@@ -27,7 +27,7 @@ pub(crate) struct Prepared {
     /// (no logging artifacts) and unseen by its weights.
     pub(crate) surrogate_validation: Vec<u32>,
     /// How the surrogate's training ended (epochs run, best epoch, why it stopped, seconds).
-    pub(crate) surrogate_training: serde_json::Value,
+    pub(crate) surrogate_training: TrainingSummary,
     pub(crate) classifier: Option<(Classifier, ClassifierStageMeta)>,
     pub(crate) bank: BankModels,
     pub(crate) generate_meta: GenerateMeta,
@@ -305,12 +305,12 @@ pub(crate) fn prepare(
         twin,
         real,
         surrogate,
-        surrogate_training: serde_json::json!({
-            "epochs_run": report.epochs_run,
-            "best_epoch": report.best_epoch,
-            "stopped": report.stopped,
-            "seconds": report.seconds,
-        }),
+        surrogate_training: TrainingSummary {
+            epochs_run: report.epochs_run,
+            best_epoch: report.best_epoch,
+            stopped: report.stopped.name().into(),
+            seconds: report.seconds,
+        },
         surrogate_validation: report.val_ids,
         classifier,
         bank,

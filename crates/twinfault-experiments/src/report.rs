@@ -4,6 +4,8 @@ use std::fmt::Write;
 
 use std::collections::BTreeMap;
 
+use twinfault_filter::DecisionRule;
+
 use crate::config::Experiment;
 use crate::results::{Metrics, SweepPoint, Traces};
 use crate::stats::mean_and_sd;
@@ -131,12 +133,7 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
         let _ = writeln!(s, "|---|---|---|---|---|---|");
         for (name, mm) in &m.methods {
             let n_eval = mm.confusion.iter().flatten().sum::<usize>().max(mm.correct);
-            let n = mm
-                .extra
-                .get("evaluated_trajectories")
-                .and_then(|v| v.as_u64())
-                .map_or(m.n, |v| v as usize)
-                .max(n_eval);
+            let n = mm.extra.evaluated_trajectories.unwrap_or(m.n).max(n_eval);
             let _ = writeln!(
                 s,
                 "| {name} | {} | {}/{} | {}–{} | {:.2e} | {} |",
@@ -161,14 +158,16 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
                     iso.detected
                 );
             }
-            if let Some(online) = mm.extra.get("online") {
+            if let Some(online) = &mm.extra.online {
+                let online = serde_json::to_string(online).unwrap_or_default();
                 let _ = writeln!(s, "  - online (one sample at a time): {online}");
             }
             if let (Some(mean), Some(sd), Some(counts)) = (
-                mm.extra.get("accuracy_mean").and_then(|v| v.as_f64()),
-                mm.extra.get("accuracy_sd").and_then(|v| v.as_f64()),
-                mm.extra.get("seed_counts"),
+                mm.extra.accuracy_mean,
+                mm.extra.accuracy_sd,
+                &mm.extra.seed_counts,
             ) {
+                let counts = serde_json::to_string(counts).unwrap_or_default();
                 let _ = writeln!(s, "  - over seeds: {} ± {} ({counts})", pct(mean), pct(sd));
             }
         }
@@ -251,9 +250,16 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
     s
 }
 
-fn seconds(v: Option<&serde_json::Value>) -> String {
-    v.and_then(|v| v.as_f64())
-        .map_or("–".into(), |v| format!("{v:.2} s"))
+fn seconds(v: Option<f64>) -> String {
+    v.map_or("–".into(), |v| format!("{v:.2} s"))
+}
+
+/// The name a value serializes to (an enum's TOML/JSON spelling).
+fn name_of(v: &impl serde::Serialize) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
 }
 
 /// Per bank: detections, false alarms, onset error and delay, and both decision protocols.
@@ -262,9 +268,8 @@ fn detection_table(s: &mut String, m: &crate::results::TestSetMetrics) {
         .methods
         .iter()
         .filter_map(|(name, mm)| {
-            mm.extra
-                .get("onset")
-                .map(|o| (name, o, mm.extra.get("protocols")))
+            let onset = mm.extra.onset.as_ref()?;
+            Some((name, onset, mm.extra.protocols.as_ref()))
         })
         .collect();
     if rows.is_empty() {
@@ -276,35 +281,30 @@ fn detection_table(s: &mut String, m: &crate::results::TestSetMetrics) {
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
     for (name, o, protocols) in rows {
-        let count = |v: &serde_json::Value, k: &str| v.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
         let (dti, argmin, n, kept) = match protocols {
             Some(p) => (
-                count(p, "detect_then_isolate").to_string(),
-                count(p, "argmin_all").to_string(),
-                count(p, "n").to_string(),
-                p.get("kept")
-                    .and_then(|v| v.as_str())
-                    .unwrap_or("")
-                    .to_string(),
+                p.detect_then_isolate.to_string(),
+                p.argmin_all.to_string(),
+                p.n.to_string(),
+                match p.kept {
+                    DecisionRule::Threshold => "detect-then-isolate".to_string(),
+                    DecisionRule::ArgminAll => "lowest score".to_string(),
+                    other => name_of(&other),
+                },
             ),
             None => ("–".into(), "–".into(), "–".into(), String::new()),
-        };
-        let kept = match kept.as_str() {
-            "threshold" => "detect-then-isolate",
-            "argmin_all" => "lowest score",
-            other => other,
         };
         let _ = writeln!(
             s,
             "| {name} | {}/{} | {}/{} | {} | {}/{} | {} | {dti}/{n} | {argmin}/{n} | {kept} |",
-            count(o, "detected"),
-            count(o, "faulty"),
-            count(o, "healthy_alarms"),
-            count(o, "healthy"),
-            seconds(o.get("median_detection_delay_s")),
-            count(o, "dated"),
-            count(o, "faulty"),
-            seconds(o.get("median_onset_error_s")),
+            o.detected,
+            o.faulty,
+            o.healthy_alarms,
+            o.healthy,
+            seconds(o.median_detection_delay_s),
+            o.dated,
+            o.faulty,
+            seconds(o.median_onset_error_s),
         );
     }
     let _ = writeln!(s);
@@ -312,13 +312,10 @@ fn detection_table(s: &mut String, m: &crate::results::TestSetMetrics) {
 
 /// The kept candidate of each bank's selection on the twin calibration split.
 fn selection_summary(s: &mut String, metrics: &Metrics) {
-    let Some(rows) = metrics
-        .calibration
-        .get("selection_on_twin_calibration_split")
-        .and_then(|v| v.as_array())
-    else {
+    let Some(cal) = &metrics.calibration else {
         return;
     };
+    let rows = &cal.selection_on_twin_calibration_split;
     let _ = writeln!(
         s,
         "## Selection on the twin calibration split (k-fold, criterion: mean clipped log margin; its clip by nested k-fold)\n"
@@ -331,71 +328,43 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
         s,
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
-    let clips = metrics
-        .calibration
-        .get("margin_clip_selection_on_twin_calibration_split")
-        .and_then(|v| v.as_array());
-    let mut banks: Vec<&str> = rows
-        .iter()
-        .filter_map(|r| r.get("bank")?.as_str())
-        .collect();
+    let mut banks: Vec<&str> = rows.iter().map(|r| r.bank.as_str()).collect();
     banks.dedup();
     for bank in banks {
-        let of: Vec<&serde_json::Value> = rows
-            .iter()
-            .filter(|r| r.get("bank").and_then(|v| v.as_str()) == Some(bank))
-            .collect();
-        let f =
-            |r: &serde_json::Value, k: &str| r.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
-        let u = |r: &serde_json::Value, k: &str| r.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
-        let within = of
-            .iter()
-            .filter(|r| r.get("within_one_se").and_then(|v| v.as_bool()) == Some(true))
-            .count();
+        let of: Vec<_> = rows.iter().filter(|r| r.bank == bank).collect();
+        let within = of.iter().filter(|r| r.within_one_se).count();
         let best = of
             .iter()
-            .map(|r| f(r, "criterion"))
+            .map(|r| r.criterion)
             .fold(f64::NEG_INFINITY, f64::max);
-        let Some(kept) = of
-            .iter()
-            .find(|r| r.get("chosen").and_then(|v| v.as_bool()) == Some(true))
-        else {
+        let Some(kept) = of.iter().find(|r| r.chosen) else {
             continue;
         };
-        let clip = clips
-            .into_iter()
-            .flatten()
-            .find(|r| {
-                r.get("bank").and_then(|v| v.as_str()) == Some(bank)
-                    && r.get("chosen").and_then(|v| v.as_bool()) == Some(true)
-            })
+        let clip = cal
+            .margin_clip_selection_on_twin_calibration_split
+            .iter()
+            .find(|r| r.bank == bank && r.chosen)
             .map_or("–".to_string(), |r| {
-                format!(
-                    "{} ({}/{})",
-                    f(r, "margin_clip"),
-                    u(r, "nested_correct"),
-                    u(r, "n")
-                )
+                format!("{} ({}/{})", r.margin_clip, r.nested_correct, r.n)
             });
         let drift = kept
-            .get("change_point_drift")
-            .and_then(|v| v.as_f64())
+            .change_point_drift
             .map_or("–".to_string(), |d| d.to_string());
-        let onset = kept.get("onset").and_then(|v| v.as_str()).unwrap_or("–");
+        let onset = kept.onset.map_or("–".to_string(), |o| name_of(&o));
         let _ = writeln!(
             s,
             "| {bank} | {} | {clip} | {within} | {best:.4} | {} | {} | {} | {drift} | {onset} | {} | {:.4} ± {:.4} | {}/{} | {}/{} |",
             of.len(),
-            f(kept, "q_scale"),
-            f(kept, "q_xyz_scale"),
-            f(kept, "trim_fraction"),
-            kept.get("protocol").and_then(|v| v.as_str()).unwrap_or(""),
-            f(kept, "criterion"),
-            f(kept, "criterion_se"),
-            u(kept, "correct"),
-            u(kept, "n"),
-            u(kept, "healthy_alarms"),
-            u(kept, "healthy"),
+            kept.q_scale,
+            kept.q_xyz_scale,
+            kept.trim_fraction,
+            name_of(&kept.protocol),
+            kept.criterion,
+            kept.criterion_se,
+            kept.correct,
+            kept.n,
+            kept.healthy_alarms,
+            kept.healthy,
         );
     }
     let _ = writeln!(s);

@@ -11,6 +11,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use twinfault_data::Trajectory;
+use twinfault_results::csv_text;
 use twinfault_twin::replay;
 
 use crate::config::Experiment;
@@ -180,19 +181,18 @@ impl ServoFit {
     /// The grid as CSV: one row per grid point.
     pub fn to_csv(&self) -> String {
         let m = self.motor_runs.len();
-        let mut s = String::from("delay_s,deadband_deg");
-        for j in 1..=m {
-            s.push_str(&format!(",motor_{j}_deg"));
-        }
-        s.push_str(",all_deg\n");
-        for r in &self.rows {
-            s.push_str(&format!("{},{}", r.delay_s, r.deadband_deg));
-            for v in &r.motor_deg {
-                s.push_str(&format!(",{v:.4}"));
-            }
-            s.push_str(&format!(",{:.4}\n", r.all_deg));
-        }
-        s
+        let mut header = vec!["delay_s".to_string(), "deadband_deg".to_string()];
+        header.extend((1..=m).map(|j| format!("motor_{j}_deg")));
+        header.push("all_deg".into());
+        csv_text(
+            &header,
+            self.rows.iter().map(|r| {
+                let mut row = vec![r.delay_s.to_string(), r.deadband_deg.to_string()];
+                row.extend(r.motor_deg.iter().map(|v| format!("{v:.4}")));
+                row.push(format!("{:.4}", r.all_deg));
+                row
+            }),
+        )
     }
 }
 

@@ -14,7 +14,7 @@ use crate::config::{Experiment, SweepSection};
 use crate::error::ExperimentError;
 use crate::evaluate_stage::Output;
 use crate::pipeline::evaluate_cached;
-use crate::results::{Metrics, SweepPoint, Traces};
+use crate::results::{Metrics, SweepPoint, Traces, TwinSummary};
 use crate::shard::{Shard, ShardSummary};
 use crate::stage::{RunOptions, RunSummary};
 
@@ -177,20 +177,20 @@ pub fn run_sweep(
     let mut stage_seconds: BTreeMap<String, f64> =
         stages.iter().map(|(s, t, _)| (s.clone(), *t)).collect();
     stage_seconds.insert("total_before_figures".into(), start.elapsed().as_secs_f64());
-    let mut twin = serde_json::json!({ "sweep_xyz_std_m": sweep.xyz_std });
-    if !sweep.surrogate_seed.is_empty() {
-        twin["sweep_surrogate_seed"] = serde_json::json!(sweep.surrogate_seed);
-    }
-    if !sweep.classifier_seed.is_empty() {
-        twin["sweep_classifier_seed"] = serde_json::json!(sweep.classifier_seed);
-    }
+    let axis = |v: &Vec<u64>| (!v.is_empty()).then(|| v.clone());
+    let twin = TwinSummary {
+        sweep_xyz_std_m: Some(sweep.xyz_std.clone()),
+        sweep_surrogate_seed: axis(&sweep.surrogate_seed),
+        sweep_classifier_seed: axis(&sweep.classifier_seed),
+        ..TwinSummary::default()
+    };
     let output = Output {
         metrics: Metrics {
             experiment: name.clone(),
             test_sets,
             surrogate: last.unwrap_or_default(),
             twin,
-            calibration: serde_json::Value::Null,
+            calibration: None,
             stage_seconds,
             stage_cached: stages
                 .iter()

@@ -263,7 +263,7 @@ fn when_every_observer_fails_the_label_is_undecided_and_counted_wrong() {
         // The healthy run would have been "right" had the rule's fallback (nominal) counted.
         let m = metrics_from_pairs(&pairs, LABELS.len(), 0.0);
         assert_eq!((m.correct, m.accuracy), (0, 0.0), "{fault:?}");
-        assert_eq!(m.extra["predicted_outside_labels"], 2, "{fault:?}");
+        assert_eq!(m.extra.predicted_outside_labels, Some(2), "{fault:?}");
         // The flag survives predictions.csv (commas in the filter's message included).
         let back = parse_predictions_csv(&predictions_csv(&rows), Path::new("p.csv")).unwrap();
         assert_eq!(back[0].predicted_label, UNDECIDED);

@@ -36,7 +36,7 @@ pub enum PlotError {
     },
     /// A results file (metrics, predictions, timing) does not parse.
     #[error(transparent)]
-    Results(#[from] twinfault_experiments::ExperimentError),
+    Results(#[from] twinfault_results::ResultsError),
     /// A dataset could not be read.
     #[error(transparent)]
     Data(#[from] twinfault_data::DataError),

@@ -2,7 +2,7 @@
 //! names, short label names, each method's colour and order, and names safe in file names.
 
 use plotters::style::RGBColor;
-use twinfault_experiments::results::method;
+use twinfault_results::method;
 
 use crate::draw::{PALETTE, colour};
 

@@ -3,9 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use twinfault_experiments::results::{
-    Metrics, Traces, files, parse_predictions_csv, parse_timing_csv,
-};
+use twinfault_results::{Metrics, Traces, files, parse_predictions_csv, parse_timing_csv};
 
 use crate::error::PlotError;
 use crate::figures::{accuracy, confusion, onset, residuals, series, sweep, timing};

@@ -8,12 +8,12 @@ mod common;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use common::{keep_for_review, listing, metrics_of, png_size, with_siblings};
-use twinfault_experiments::results::{
-    MethodMetrics, Metrics, ObserverTrace, SweepPoint, TestSetMetrics, Timing, Traces, files,
-    method, timing_csv, write_json,
-};
+use common::{keep_for_review, listing, metrics_of, png_size, with_siblings, write_json};
 use twinfault_plot::plot_results;
+use twinfault_results::{
+    MethodMetrics, Metrics, ObserverTrace, SweepPoint, TestSetMetrics, Timing, Traces, files,
+    method, timing_csv,
+};
 
 const LABELS: [&str; 3] = ["healthy", "motor_1_stuck", "motor_2_stuck"];
 /// Tableau blue and orange: the paper's bank and the physics-twin bank in every figure.

@@ -8,13 +8,13 @@ mod common;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use common::{keep_for_review, listing, metrics_of, png_size, with_siblings};
-use twinfault_experiments::fidelity::{Fidelity, FidelityRow, FidelityTrace};
-use twinfault_experiments::results::{
-    DetectionTrace, FreeRunTrace, MethodMetrics, Metrics, ObserverTrace, Prediction, SweepPoint,
-    TestSetMetrics, Timing, Traces, files, method, predictions_csv, timing_csv, write_json,
-};
+use common::{keep_for_review, listing, metrics_of, png_size, with_siblings, write_json};
 use twinfault_plot::{PlotError, plot_results};
+use twinfault_results::{
+    DetectionTrace, FreeRunTrace, MethodMetrics, Metrics, ObserverTrace, Prediction, SweepPoint,
+    TestSetMetrics, Timing, Traces, files, method, predictions_csv, timing_csv,
+};
+use twinfault_results::{Fidelity, FidelityRow, FidelityTrace};
 
 const LABELS: [&str; 3] = ["healthy", "motor_1_stuck", "motor_2_stuck"];
 const SETS: [&str; 2] = ["twin_test", "real_2024_10_03"];

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, GlitchPolicy, RecordingLayout};
 use twinfault_filter::{BankConfig, CalibrationConfig};
 use twinfault_learn::{ClassifierConfig, SurrogateConfig};
+pub use twinfault_results::ConfigProvenance;
 use twinfault_robot::RobotModel;
 use twinfault_twin::TwinConfig;
 
@@ -370,20 +371,6 @@ pub struct Experiment {
     pub conditions: Vec<Condition>,
     /// Where the configuration came from: the files it extends and the overrides applied.
     pub provenance: ConfigProvenance,
-}
-
-/// How a configuration was assembled (recorded in `config.resolved.toml` and `metrics.json`).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct ConfigProvenance {
-    /// The files the configuration extends, nearest first (`extends = "..."`).
-    #[serde(default)]
-    pub extends: Vec<PathBuf>,
-    /// The `--set KEY=VALUE` overrides, in the order applied.
-    #[serde(default)]
-    pub overrides: Vec<String>,
-    /// The git commit of the source tree the binary ran from, when known.
-    #[serde(default)]
-    pub source_commit: Option<String>,
 }
 
 /// The default clip of the selection's log margins (a factor of `e` counts as certain; see

@@ -36,15 +36,14 @@
 //! every other fold, the held one included: a small leak into the inner choice only, none into
 //! the held-out count. The whole table (candidates and clips) is kept in the results.
 
-use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
-    BankConfig, Calibration, CalibrationConfig, DecisionRule, DetectionStatistic, Diagnosis,
-    DynamicsModel, NominalStatistics, OnsetSource, ScoreConfig, calibrate,
-    threshold_for_false_alarm_rate,
+    BankConfig, Calibration, CalibrationConfig, DetectionStatistic, Diagnosis, DynamicsModel,
+    NominalStatistics, OnsetSource, ScoreConfig, calibrate, threshold_for_false_alarm_rate,
 };
 
 use crate::error::ExperimentError;
+pub use twinfault_results::{ClipRow, Protocol, SelectionRow};
 
 mod criterion;
 
@@ -65,66 +64,6 @@ pub struct GridPoint {
     pub change_point_drift: Option<f64>,
     /// Where the stuck observers' onset comes from (`None`: the bank's own).
     pub onset: Option<OnsetSource>,
-}
-
-/// How a bank turns its records into a decision, as selected.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Protocol {
-    /// Healthy unless the calibrated detector fires, then the best fault observer.
-    DetectThenIsolate,
-    /// The lowest score over all observers, the nominal one included.
-    ArgminAll,
-}
-
-impl Protocol {
-    /// The bank's decision rule for this protocol.
-    pub fn rule(self) -> DecisionRule {
-        match self {
-            Protocol::DetectThenIsolate => DecisionRule::Threshold,
-            Protocol::ArgminAll => DecisionRule::ArgminAll,
-        }
-    }
-}
-
-/// One candidate of a bank's selection on the twin calibration split.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SelectionRow {
-    /// Which bank (`mekf_surrogate`, `mekf_surrogate_augmented`, `mekf_physics`).
-    pub bank: String,
-    /// Factor on the estimated process noise of the joint states.
-    pub q_scale: f64,
-    /// Factor on the estimated process noise of the end-effector states.
-    pub q_xyz_scale: f64,
-    /// Trim fraction of the observers' score.
-    pub trim_fraction: f64,
-    /// Drift of the onset's change point, as a fraction of the likelihood-ratio clip (banks
-    /// dated by a change point only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub change_point_drift: Option<f64>,
-    /// Where the stuck observers' onset came from (banks dated by a change point only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub onset: Option<OnsetSource>,
-    /// Decision protocol.
-    pub protocol: Protocol,
-    /// The detector's statistic (detect-then-isolate only).
-    pub statistic: Option<DetectionStatistic>,
-    /// Mean clipped log margin of the out-of-fold decisions (the criterion), at the kept clip.
-    pub criterion: f64,
-    /// Its standard error (sample standard deviation of the margins / √n).
-    pub criterion_se: f64,
-    /// Out-of-fold correct decisions.
-    pub correct: usize,
-    /// Calibration runs scored.
-    pub n: usize,
-    /// Out-of-fold alarms on healthy runs (detect-then-isolate only).
-    pub healthy_alarms: usize,
-    /// Healthy runs scored.
-    pub healthy: usize,
-    /// Whether the criterion lies within one standard error of the best row of this bank.
-    pub within_one_se: bool,
-    /// Whether this candidate was kept.
-    pub chosen: bool,
 }
 
 /// What a selection needs besides the bank: the calibration runs and how they are split.
@@ -170,21 +109,6 @@ pub struct SelectionTables {
     pub rows: Vec<SelectionRow>,
     /// The criterion's clips.
     pub clips: Vec<ClipRow>,
-}
-
-/// One candidate clip of a bank's selection criterion, judged by nested cross-validation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ClipRow {
-    /// Which bank.
-    pub bank: String,
-    /// The clip `c` of the log margins.
-    pub margin_clip: f64,
-    /// Right decisions on the held folds of the candidates the rule kept on the other folds.
-    pub nested_correct: usize,
-    /// Calibration runs scored.
-    pub n: usize,
-    /// Whether this clip was kept.
-    pub chosen: bool,
 }
 
 /// The fold of each run: by label, in the order of the runs, round robin.

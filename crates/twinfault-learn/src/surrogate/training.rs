@@ -48,6 +48,17 @@ pub enum StopReason {
     TimeLimit,
 }
 
+impl StopReason {
+    /// The name it serializes to (`epochs`, `early_stopping`, `time_limit`).
+    pub fn name(self) -> &'static str {
+        match self {
+            StopReason::Epochs => "epochs",
+            StopReason::EarlyStopping => "early_stopping",
+            StopReason::TimeLimit => "time_limit",
+        }
+    }
+}
+
 /// Losses of one epoch.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EpochStats {

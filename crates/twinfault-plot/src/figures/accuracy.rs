@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
-use twinfault_experiments::results::{MethodMetrics, Metrics};
+use twinfault_results::{MethodMetrics, Metrics};
 
 use crate::draw::{
     COLUMN, DESC, LABEL, Mark, STROKE, TopLegend, font, ink_text, text, text_width,

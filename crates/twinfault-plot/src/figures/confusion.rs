@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
-use twinfault_experiments::results::MethodMetrics;
+use twinfault_results::MethodMetrics;
 
 use crate::draw::{
     COLUMN, DESC, LABEL, TITLE, ink_text, text, text_width, titled_lines, vertical_text,

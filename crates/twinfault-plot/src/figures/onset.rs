@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, VPos};
-use twinfault_experiments::results::Metrics;
+use twinfault_results::Metrics;
 
 use crate::draw::{COLUMN, DESC, LABEL, font, text, text_width, titled_lines};
 use crate::error::PlotError;
@@ -27,25 +27,24 @@ fn rows(metrics: &Metrics) -> Vec<Row> {
     let mut rows = Vec::new();
     for (set, t) in &metrics.test_sets {
         for (i, method) in method_order(t.methods.keys()).iter().enumerate() {
-            let Some(o) = t.methods[method].extra.get("onset") else {
+            let Some(o) = &t.methods[method].extra.onset else {
                 continue;
             };
-            let u = |k: &str| o.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
-            let f = |k: &str| o.get(k).and_then(|v| v.as_f64()).filter(|v| v.is_finite());
+            let finite = |v: Option<f64>| v.filter(|v| v.is_finite());
             rows.push(Row {
                 label: format!(
                     "{}, {}: {}/{} alarmed, {}/{} healthy alarmed, {} dated",
                     method_name(method),
                     set_name(set),
-                    u("detected"),
-                    u("faulty"),
-                    u("healthy_alarms"),
-                    u("healthy"),
-                    u("dated")
+                    o.detected,
+                    o.faulty,
+                    o.healthy_alarms,
+                    o.healthy,
+                    o.dated
                 ),
                 colour: method_colour(method, i),
-                onset_error: f("median_onset_error_s"),
-                delay: f("median_detection_delay_s"),
+                onset_error: finite(o.median_onset_error_s),
+                delay: finite(o.median_detection_delay_s),
             });
         }
     }

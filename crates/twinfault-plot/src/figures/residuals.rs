@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, VPos};
-use twinfault_experiments::results::{Metrics, Prediction, method};
-use twinfault_experiments::stats;
+use twinfault_results::stats;
+use twinfault_results::{Metrics, Prediction, method};
 
 use crate::draw::{
     CAPTION, COLUMN, DESC, LABEL, Mark, STROKE, TopLegend, colour, decades, font, log_tick,

@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
-use twinfault_experiments::fidelity::Fidelity;
-use twinfault_experiments::results::{DetectionTrace, FreeRunTrace, ObserverTrace};
+use twinfault_results::Fidelity;
+use twinfault_results::{DetectionTrace, FreeRunTrace, ObserverTrace};
 
 use crate::draw::{COLUMN, STROKE, TopLegend, colour};
 use crate::error::PlotError;
@@ -327,7 +327,7 @@ pub(crate) fn fidelity(dir: &Path, f: &Fidelity) -> Result<Option<PathBuf>, Plot
 mod tests {
     //! Traces that cannot come through JSON (NaN, infinities) straight into the drawing code.
     use super::*;
-    use twinfault_experiments::fidelity::FidelityTrace;
+    use twinfault_results::FidelityTrace;
 
     fn trace(t: Vec<f64>, observed: Vec<[f64; 3]>) -> ObserverTrace {
         let n = t.len();

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
-use twinfault_experiments::results::{SweepPoint, wilson_interval};
+use twinfault_results::{SweepPoint, wilson_interval};
 
 use crate::draw::{
     COLUMN, DESC, LABEL, Mark, STROKE, TopLegend, finite_bounds, finite_runs, font, marker, padded,

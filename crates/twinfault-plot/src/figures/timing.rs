@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, VPos};
-use twinfault_experiments::results::Timing;
+use twinfault_results::Timing;
 
 use crate::draw::{
     COLUMN, DESC, LABEL, Mark, TopLegend, decades, fmt_seconds, font, log_tick, log_ticks, marker,

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use twinfault_experiments::results::{Metrics, TestSetMetrics};
+use twinfault_results::{Metrics, TestSetMetrics};
 
 /// The eight bytes every PNG starts with.
 pub const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
@@ -74,12 +74,19 @@ pub fn metrics_of(name: &str, test_sets: BTreeMap<String, TestSetMetrics>) -> Me
     Metrics {
         experiment: name.into(),
         test_sets,
-        surrogate: serde_json::json!({}),
-        twin: serde_json::json!({}),
-        calibration: serde_json::Value::Null,
+        surrogate: Default::default(),
+        twin: Default::default(),
+        calibration: None,
         stage_seconds: BTreeMap::new(),
         stage_cached: BTreeMap::new(),
         version: "test".into(),
         provenance: Default::default(),
     }
+}
+
+/// Writes `value` as pretty JSON to `path`.
+// Not every test file that shares this module writes results.
+#[allow(dead_code)]
+pub fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> std::io::Result<()> {
+    std::fs::write(path, serde_json::to_vec_pretty(value)?)
 }

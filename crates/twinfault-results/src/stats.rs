@@ -1,4 +1,5 @@
-//! Summary statistics with one documented convention each.
+//! Summary statistics with one documented convention each: the median and quantiles follow
+//! NumPy (linear interpolation), standard deviations use `n − 1`, intervals are Wilson's.
 
 /// The median with NumPy's convention: the middle value of the sorted sample, or the mean of the
 /// two middle values for an even count; `None` for an empty sample. NaN sorts last.
@@ -56,9 +57,40 @@ pub fn mean_and_sd(values: &[f64]) -> (f64, f64) {
     (mean, se * (values.len() as f64).sqrt())
 }
 
+/// Wilson score interval for `correct` successes out of `n` at 95 % (z = 1.96); `(0, 1)` for
+/// `n = 0`.
+pub fn wilson_interval(correct: usize, n: usize) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let z = 1.959_963_984_540_054_f64;
+    let n_f = n as f64;
+    let p = correct as f64 / n_f;
+    let denom = 1.0 + z * z / n_f;
+    let centre = (p + z * z / (2.0 * n_f)) / denom;
+    let half = z * (p * (1.0 - p) / n_f + z * z / (4.0 * n_f * n_f)).sqrt() / denom;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wilson_interval_matches_known_values() {
+        // 47/50: the standard Wilson 95 % interval is (0.8378, 0.9794).
+        let (lo, hi) = wilson_interval(47, 50);
+        assert!(
+            (lo - 0.8378).abs() < 1e-3 && (hi - 0.9794).abs() < 1e-3,
+            "{lo} {hi}"
+        );
+        let (lo, hi) = wilson_interval(50, 50);
+        assert!(
+            (hi - 1.0).abs() < 1e-12 && (lo - 0.9287).abs() < 1e-3,
+            "{lo}"
+        );
+        assert_eq!(wilson_interval(0, 0), (0.0, 1.0));
+    }
 
     #[test]
     fn median_follows_numpy() {
