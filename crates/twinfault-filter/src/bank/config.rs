@@ -1,0 +1,369 @@
+//! The bank's configuration: [`BankConfig`] and its sections (decision rule, onset source, the
+//! augmented observers' extra state, online isolation), and [`BankConfig::check`], which resolves
+//! the defaults against a model's dimensions into a [`ValidatedBankConfig`].
+
+use serde::{Deserialize, Serialize};
+
+use super::score::ScoreConfig;
+use crate::detect::{DetectionConfig, DetectionStatistic};
+use crate::ekf::{EkfConfig, NoiseMatrices};
+use crate::error::FilterError;
+use crate::mmae::MmaeConfig;
+use crate::model::ModelDims;
+use crate::modes::{HoldValue, Mode};
+
+/// How the bank turns the observers' residuals into a decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecisionRule {
+    /// The paper's rule: if the nominal observer detected a fault (windowed detector, or the
+    /// trajectory RMSE criterion when configured), the fault mode with the lowest RMSE; else
+    /// nominal.
+    #[default]
+    Threshold,
+    /// The lowest RMSE over all observers, nominal included.
+    ArgminAll,
+    /// The highest final MMAE probability.
+    MaxProbability,
+}
+
+/// Where the plain [`Mode::Stuck`] observers' onset `τ` (the first held step) comes from.
+///
+/// In TOML: `"detection"`, `"end_of_run"`, `"likelihood_change_point"` or
+/// `"per_observer_change_point"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnsetSource {
+    /// The detector's alarm: its onset estimate, or step 0 when nothing fired (and the
+    /// end-of-trajectory criterion, when configured, dates the faults it declares).
+    #[default]
+    Detection,
+    /// Every trajectory: the CUSUM of the nominal observer's squared innovations run at the end
+    /// with the whole-trajectory RMSE as the level (see
+    /// [`ResidualDetector::force_detection`](crate::ResidualDetector::force_detection)),
+    /// whether or not a fault is declared.
+    EndOfRun,
+    /// Every trajectory: the maximum-likelihood change point of the clipped likelihood ratios
+    /// (see [`ResidualDetector::change_point`](crate::ResidualDetector::change_point)) of one
+    /// *onset observer* per stuck mode: a [`Mode::StuckAugmented`] observer of the same input
+    /// that runs from the first step and serves the detector only. The onset observers appear
+    /// in no score, probability or decision of the diagnosis. Every stuck observer holds from
+    /// the change point of the onset observer with the largest evidence.
+    LikelihoodChangePoint,
+    /// As [`LikelihoodChangePoint`](Self::LikelihoodChangePoint), but each stuck observer holds
+    /// from the change point of *its own* motor's onset observer: the onset is estimated under
+    /// each hypothesis before the hypotheses are compared (a generalized likelihood ratio), so
+    /// a wrong motor's strong evidence cannot misdate the right motor's observer. The reported
+    /// onset is that of the best-scoring stuck observer.
+    PerObserverChangePoint,
+}
+
+impl OnsetSource {
+    /// Whether the onset comes from hidden onset observers (a likelihood change point).
+    pub fn uses_onset_observers(self) -> bool {
+        matches!(
+            self,
+            OnsetSource::LikelihoodChangePoint | OnsetSource::PerObserverChangePoint
+        )
+    }
+}
+
+/// The extra state of [`Mode::StuckAugmented`] observers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AugmentedConfig {
+    /// Per-step random-walk variance of the held value `θ` (its entry of `Q`)
+    /// (default: `1e-6`).
+    pub random_walk_variance: f64,
+    /// Initial variance of `θ` (its entry of `P_0`); `θ_0` is the first command, or the state
+    /// component named by the input's [`HoldValue::Estimate`] (default: `1e-2`).
+    pub initial_variance: f64,
+    /// Per-step random-walk variance of the offset `θ` of [`Mode::OffsetAugmented`] observers
+    /// (default: `1e-5`).
+    pub offset_random_walk_variance: f64,
+    /// Initial variance of the offset (it starts at 0) (default: `1e-2`).
+    pub offset_initial_variance: f64,
+}
+
+impl Default for AugmentedConfig {
+    fn default() -> Self {
+        AugmentedConfig {
+            random_walk_variance: 1e-6,
+            initial_variance: 1e-2,
+            offset_random_walk_variance: 1e-5,
+            offset_initial_variance: 1e-2,
+        }
+    }
+}
+
+/// When an online bank names the failing mode before the end of the trajectory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IsolationConfig {
+    /// Relative margin: the best fault observer's RMSE since the onset estimate must be at most
+    /// `(1 − margin)` times the second best, in `[0, 1)` (default: `0.1`).
+    pub margin: f64,
+    /// For this many consecutive steps after the detection, with the same best mode
+    /// (default: `25`).
+    pub consecutive: usize,
+}
+
+impl Default for IsolationConfig {
+    fn default() -> Self {
+        IsolationConfig {
+            margin: 0.1,
+            consecutive: 25,
+        }
+    }
+}
+
+/// Configuration of a diagnosis bank (batch and online).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BankConfig {
+    /// `Q`, `R`, `P_0` and Jacobians of every observer (default: see [`EkfConfig`]).
+    pub ekf: EkfConfig,
+    /// The observers, in report order; exactly one [`Mode::Nominal`]. Empty means nominal plus one
+    /// [`Mode::Stuck`] per input (default: `[]`).
+    pub modes: Vec<Mode>,
+    /// Per input, where its held value comes from; empty means [`HoldValue::Command`] for every
+    /// input (default: `[]`).
+    pub hold_values: Vec<HoldValue>,
+    /// Augmented observers' extra state (default: see [`AugmentedConfig`]).
+    pub augmented: AugmentedConfig,
+    /// The nominal observer's detector (default: see [`DetectionConfig`]).
+    pub detection: DetectionConfig,
+    /// Where the plain stuck observers' onset comes from (default: `"detection"`).
+    pub onset: OnsetSource,
+    /// Early isolation in online mode (default: see [`IsolationConfig`]).
+    pub isolation: IsolationConfig,
+    /// Decision rule (default: `"threshold"`).
+    pub decision: DecisionRule,
+    /// The statistic observers are compared by (default: the whole-trajectory RMSE).
+    pub score: ScoreConfig,
+    /// Mode probabilities (default: see [`MmaeConfig`]).
+    pub mmae: MmaeConfig,
+    /// Record per-step traces of every observer in the diagnosis (default: `false`).
+    pub trace: bool,
+}
+
+/// A [`BankConfig`] checked against a model's dimensions, with its defaults resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ValidatedBankConfig {
+    pub(super) dims: ModelDims,
+    pub(super) modes: Vec<Mode>,
+    pub(super) nominal: usize,
+    pub(super) hold: Vec<HoldValue>,
+    pub(super) noise: NoiseMatrices,
+    pub(super) raw: BankConfig,
+}
+
+impl ValidatedBankConfig {
+    /// The observers' modes, in report order.
+    pub fn modes(&self) -> &[Mode] {
+        &self.modes
+    }
+    /// Index of the nominal observer.
+    pub fn nominal_index(&self) -> usize {
+        self.nominal
+    }
+    /// The hold-value source of every input.
+    pub fn hold_values(&self) -> &[HoldValue] {
+        &self.hold
+    }
+    /// The model dimensions it was checked against.
+    pub fn dims(&self) -> ModelDims {
+        self.dims
+    }
+    /// The configuration as given.
+    pub fn config(&self) -> &BankConfig {
+        &self.raw
+    }
+}
+
+impl BankConfig {
+    /// Nominal plus one [`Mode::Stuck`] per input.
+    pub fn standard_modes(inputs: usize) -> Vec<Mode> {
+        std::iter::once(Mode::Nominal)
+            .chain((0..inputs).map(|input| Mode::Stuck { input }))
+            .collect()
+    }
+
+    /// Nominal plus one [`Mode::StuckAugmented`] per input.
+    pub fn augmented_modes(inputs: usize) -> Vec<Mode> {
+        std::iter::once(Mode::Nominal)
+            .chain((0..inputs).map(|input| Mode::StuckAugmented { input }))
+            .collect()
+    }
+
+    /// Validates everything against the model dimensions; errors name the field.
+    pub fn check(&self, dims: ModelDims) -> Result<ValidatedBankConfig, FilterError> {
+        let noise = self.ekf.check(dims).map_err(|e| e.in_section("ekf"))?;
+        self.score.check()?;
+        let modes = if self.modes.is_empty() {
+            Self::standard_modes(dims.input)
+        } else {
+            self.modes.clone()
+        };
+        let nominals: Vec<usize> = (0..modes.len())
+            .filter(|&i| modes[i] == Mode::Nominal)
+            .collect();
+        let nominal = match nominals[..] {
+            [i] => i,
+            _ => {
+                return Err(FilterError::config(
+                    "modes",
+                    format!(
+                        "needs exactly one \"nominal\" observer, found {}",
+                        nominals.len()
+                    ),
+                ));
+            }
+        };
+        for (i, mode) in modes.iter().enumerate() {
+            if let Some(input) = mode.stuck_input().or(mode.offset_input())
+                && input >= dims.input
+            {
+                return Err(FilterError::config(
+                    format!("modes[{i}]"),
+                    format!(
+                        "input {input} does not exist (the model has {})",
+                        dims.input
+                    ),
+                ));
+            }
+            if modes[..i].contains(mode) {
+                return Err(FilterError::config(
+                    format!("modes[{i}]"),
+                    format!("{mode} appears twice"),
+                ));
+            }
+        }
+        let hold = if self.hold_values.is_empty() {
+            vec![HoldValue::Command; dims.input]
+        } else if self.hold_values.len() != dims.input {
+            return Err(FilterError::config(
+                "hold_values",
+                format!(
+                    "has {} entries, the model has {} inputs",
+                    self.hold_values.len(),
+                    dims.input
+                ),
+            ));
+        } else {
+            self.hold_values.clone()
+        };
+        for (i, h) in hold.iter().enumerate() {
+            if let HoldValue::Estimate(j) = *h
+                && j >= dims.state
+            {
+                return Err(FilterError::config(
+                    format!("hold_values[{i}]"),
+                    format!("state {j} does not exist (the model has {})", dims.state),
+                ));
+            }
+        }
+        let a = &self.augmented;
+        for (field, v) in [
+            ("augmented.random_walk_variance", a.random_walk_variance),
+            ("augmented.initial_variance", a.initial_variance),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(FilterError::config(
+                    field,
+                    format!("must be finite and ≥ 0, got {v}"),
+                ));
+            }
+        }
+        self.detection
+            .check()
+            .map_err(|e| e.in_section("detection"))?;
+        let plain_stuck = modes.iter().any(|m| matches!(m, Mode::Stuck { .. }));
+        if self.onset.uses_onset_observers() && !plain_stuck {
+            return Err(FilterError::config(
+                "onset",
+                "a change point dates the plain stuck observers, and there is no stuck mode",
+            ));
+        }
+        // Augmented observers (and onset observers) are the fault observers that run from the
+        // first step.
+        if self.detection.statistic == DetectionStatistic::LikelihoodRatio
+            && !modes.iter().any(Mode::is_augmented)
+            && !self.onset.uses_onset_observers()
+        {
+            return Err(FilterError::config(
+                "detection.statistic",
+                "\"likelihood_ratio\" needs a fault observer that runs from the first step \
+                 (a stuck_augmented or offset_augmented mode, or onset = \"likelihood_change_point\")",
+            ));
+        }
+        let iso = &self.isolation;
+        if !(iso.margin >= 0.0 && iso.margin < 1.0) {
+            return Err(FilterError::config(
+                "isolation.margin",
+                format!("must be in [0, 1), got {}", iso.margin),
+            ));
+        }
+        if iso.consecutive == 0 {
+            return Err(FilterError::config(
+                "isolation.consecutive",
+                "must be at least 1",
+            ));
+        }
+        self.mmae
+            .check(modes.len())
+            .map_err(|e| e.in_section("mmae"))?;
+        Ok(ValidatedBankConfig {
+            dims,
+            modes,
+            nominal,
+            hold,
+            noise,
+            raw: self.clone(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mode_list_checks_name_the_field() {
+        let dims = ModelDims {
+            state: 3,
+            input: 2,
+            measurement: 2,
+        };
+        let cfg = BankConfig {
+            modes: vec![Mode::Nominal, Mode::Stuck { input: 2 }],
+            ..BankConfig::default()
+        };
+        assert!(
+            matches!(cfg.check(dims), Err(FilterError::InvalidConfig { field, .. }) if field == "modes[1]")
+        );
+        let cfg = BankConfig {
+            modes: vec![Mode::Stuck { input: 0 }],
+            ..BankConfig::default()
+        };
+        assert!(
+            matches!(cfg.check(dims), Err(FilterError::InvalidConfig { field, .. }) if field == "modes")
+        );
+        let cfg = BankConfig {
+            hold_values: vec![HoldValue::Command, HoldValue::Estimate(3)],
+            ..BankConfig::default()
+        };
+        assert!(
+            matches!(cfg.check(dims), Err(FilterError::InvalidConfig { field, .. }) if field == "hold_values[1]")
+        );
+        let ok = BankConfig::default().check(dims).unwrap();
+        assert_eq!(
+            ok.modes(),
+            &[
+                Mode::Nominal,
+                Mode::Stuck { input: 0 },
+                Mode::Stuck { input: 1 }
+            ]
+        );
+    }
+}

@@ -1,0 +1,249 @@
+//! What the bank returns for one trajectory: the [`Diagnosis`] (scores, decision, detection,
+//! isolation, mode probabilities), the nominal observer's [`NominalStatistics`] and the optional
+//! per-step [`Trace`]; and the decision rules, which can be re-applied to a diagnosis without
+//! rerunning the bank.
+
+use serde::{Deserialize, Serialize};
+
+use super::config::DecisionRule;
+use super::score::ScoreConfig;
+use crate::error::FilterError;
+use crate::modes::Mode;
+
+/// Per-step records of every observer, for figures (only with `trace = true`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Trace {
+    /// Measurement dimension `p`.
+    pub measurement_dim: usize,
+    /// State dimension of each observer (`n`, or `n + 1` for augmented ones).
+    pub state_dims: Vec<usize>,
+    /// Per observer, `h(x̂_{k|k-1})` of every step, row-major (steps × p); NaN once diverged.
+    pub predicted_measurements: Vec<Vec<f64>>,
+    /// Per observer, `x̂_{k|k}` of every step, row-major (steps × `state_dims[i]`).
+    pub states: Vec<Vec<f64>>,
+    /// Per observer, `‖y_k‖²` of every step.
+    pub squared_norms: Vec<Vec<f64>>,
+    /// Per observer, the innovation log-likelihood `ln N(y_k; 0, S_k)` of every step (`-inf`
+    /// once diverged), what the mode probabilities are computed from.
+    #[serde(default)]
+    pub log_likelihoods: Vec<Vec<f64>>,
+    /// The nominal observer's windowed RMSE at every step (`None` before the first full window).
+    pub nominal_window_rmse: Vec<Option<f64>>,
+    /// Per observer, its likelihood-ratio CUSUM against the nominal observer after every step
+    /// (see [`detect`](crate::detect)); empty for the observers that do not run from the first
+    /// step (the nominal one, plain stuck ones).
+    #[serde(default)]
+    pub likelihood_cusums: Vec<Vec<f64>>,
+}
+
+impl Trace {
+    /// `h(x̂_{k|k-1})` of observer `observer` at step `step` (`None` out of range).
+    pub fn predicted_measurement(&self, observer: usize, step: usize) -> Option<&[f64]> {
+        let p = self.measurement_dim;
+        self.predicted_measurements
+            .get(observer)?
+            .get(step * p..(step + 1) * p)
+    }
+    /// `x̂_{k|k}` of observer `observer` at step `step` (`None` out of range).
+    pub fn state(&self, observer: usize, step: usize) -> Option<&[f64]> {
+        let n = *self.state_dims.get(observer)?;
+        self.states.get(observer)?.get(step * n..(step + 1) * n)
+    }
+}
+
+/// The detector's statistics on one trajectory: what thresholds are calibrated on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NominalStatistics {
+    /// Largest windowed RMSE (`None` if the trajectory is shorter than warm-up plus one window).
+    pub max_window_rmse: Option<f64>,
+    /// Largest likelihood-ratio CUSUM of a fault observer against the nominal one (`None`
+    /// without fault observers running from the first step, or within the warm-up).
+    #[serde(default)]
+    pub max_likelihood_cusum: Option<f64>,
+    /// Whole-trajectory RMSE (the paper's statistic).
+    pub trajectory_rmse: f64,
+    /// Mean `‖y_k‖²` after the warm-up (the healthy baseline `μ₀` of the onset estimate).
+    pub mean_squared_innovation: f64,
+}
+
+/// The bank's verdict on one trajectory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Diagnosis {
+    /// The observers' modes (the order of every per-observer vector below).
+    pub modes: Vec<Mode>,
+    /// Residual RMSE of every observer over the whole trajectory (`inf` if it diverged).
+    pub rmse: Vec<f64>,
+    /// The statistic the decision compares ([`ScoreConfig`]; equal to `rmse` by default).
+    pub score: Vec<f64>,
+    /// The decision: index into `modes`, by the configured [`DecisionRule`].
+    pub predicted: usize,
+    /// Index of the lowest score over all observers.
+    pub argmin: usize,
+    /// Index of the lowest score among [`Mode::Stuck`] observers.
+    pub best_stuck: Option<usize>,
+    /// Index of the lowest score among [`Mode::StuckAugmented`] observers.
+    pub best_augmented: Option<usize>,
+    /// Whether the nominal observer detected a fault.
+    pub detected: bool,
+    /// Step of the detection.
+    pub detection_step: Option<usize>,
+    /// Estimated first faulty step (where the stuck observers start holding).
+    pub onset_estimate: Option<usize>,
+    /// Step of the isolation decision: the online rule's, or the last step when that never fired.
+    pub isolation_step: Option<usize>,
+    /// Mode named at `isolation_step` (lowest RMSE since the onset estimate among fault modes).
+    pub isolated_mode: Option<usize>,
+    /// Final MMAE mode probabilities.
+    pub probabilities: Vec<f64>,
+    /// MMAE probabilities after every step (only with `mmae.record_history`).
+    pub probability_history: Option<Vec<Vec<f64>>>,
+    /// Per observer, the value its stuck input was held at (plain stuck observers only).
+    pub hold_values: Vec<Option<f64>>,
+    /// Per observer, the step where it failed numerically, if it did.
+    pub diverged: Vec<Option<usize>>,
+    /// Per observer, why it failed numerically (the filter's error), if it did.
+    #[serde(default)]
+    pub failures: Vec<Option<String>>,
+    /// The nominal observer's statistics (for calibration).
+    pub nominal: NominalStatistics,
+    /// Number of steps.
+    pub steps: usize,
+    /// Per-step records (only with `trace = true`).
+    pub trace: Option<Trace>,
+    /// Per observer, the mean `‖y‖²` of each `score_window`-step window: enough to score the
+    /// observers with another trim fraction ([`Diagnosis::scores_with`]) without rerunning the
+    /// bank.
+    #[serde(default)]
+    pub window_means: Vec<Vec<f64>>,
+    /// The window length of `window_means` (the bank's `score.window`).
+    #[serde(default)]
+    pub score_window: usize,
+}
+
+impl Diagnosis {
+    /// The observers' scores under `score`, from the recorded window means: equal, bit for bit,
+    /// to the `score` the bank would have given with that configuration. Fails when `score`
+    /// asks for another window than the bank ran with, or is invalid.
+    pub fn scores_with(&self, score: &ScoreConfig) -> Result<Vec<f64>, FilterError> {
+        score.check()?;
+        if score.trim_fraction == 0.0 {
+            // The untrimmed score is the whole-trajectory RMSE, computed the same way.
+            return Ok(self.rmse.clone());
+        }
+        if score.window != self.score_window || self.window_means.len() != self.modes.len() {
+            return Err(FilterError::config(
+                "score.window",
+                format!(
+                    "{}: this diagnosis recorded windows of {} steps for {} of {} observers",
+                    score.window,
+                    self.score_window,
+                    self.window_means.len(),
+                    self.modes.len()
+                ),
+            ));
+        }
+        Ok(self
+            .window_means
+            .iter()
+            .map(|means| score.trimmed(means.clone()))
+            .collect())
+    }
+
+    /// Whether observer `index`'s decision has no number behind it: the observer failed
+    /// numerically (a non-finite prediction or Jacobian from the model, a covariance no longer
+    /// positive definite) or its score is not finite. When this holds for the predicted
+    /// observer, every observer the rule could pick failed, or the rule fell back to the
+    /// nominal mode although the nominal observer itself failed: the label is not a diagnosis.
+    pub fn is_unsupported(&self, index: usize) -> bool {
+        let diverged = self.diverged.get(index).is_some_and(Option::is_some);
+        let finite = self.score.get(index).is_some_and(|s| s.is_finite());
+        diverged || !finite
+    }
+
+    /// Whether the predicted label has no number behind it ([`Diagnosis::is_unsupported`]).
+    pub fn is_undecided(&self) -> bool {
+        self.is_unsupported(self.predicted)
+    }
+
+    /// The observers that failed numerically: mode, step, and why (the filter's error).
+    pub fn failed_observers(&self) -> impl Iterator<Item = (Mode, usize, &str)> + '_ {
+        self.modes
+            .iter()
+            .zip(&self.diverged)
+            .enumerate()
+            .filter_map(|(i, (&m, &d))| {
+                let why = self.failures.get(i).and_then(|f| f.as_deref());
+                Some((m, d?, why.unwrap_or("failed")))
+            })
+    }
+
+    /// The predicted mode (`None` only for an inconsistent hand-made diagnosis).
+    pub fn predicted_mode(&self) -> Option<Mode> {
+        self.modes.get(self.predicted).copied()
+    }
+
+    /// The observer `rule` picks from this verdict's scores, detection and probabilities;
+    /// `predicted` is this under the configured rule, so other rules can be compared on the same
+    /// verdict without rerunning the bank.
+    pub fn decide(&self, rule: DecisionRule) -> usize {
+        self.decide_scored(&self.score, rule)
+    }
+
+    /// The observer `rule` picks when the observers are compared by `score` (one per observer,
+    /// e.g. from [`Diagnosis::scores_with`]) instead of the recorded scores.
+    pub fn decide_scored(&self, score: &[f64], rule: DecisionRule) -> usize {
+        let nominal = self
+            .modes
+            .iter()
+            .position(|&m| m == Mode::Nominal)
+            .unwrap_or(0);
+        match rule {
+            DecisionRule::Threshold if self.detected => {
+                argmin_by(score, |i| self.modes.get(i).is_some_and(|m| m.is_fault()))
+                    .unwrap_or(nominal)
+            }
+            DecisionRule::Threshold => nominal,
+            DecisionRule::ArgminAll => argmin_by(score, |_| true).unwrap_or(nominal),
+            DecisionRule::MaxProbability => argmin_by(
+                &self.probabilities.iter().map(|p| -p).collect::<Vec<_>>(),
+                |_| true,
+            )
+            .unwrap_or(nominal),
+        }
+    }
+}
+
+/// The index of the smallest of `values` that `keep` accepts, NaN counting as `inf`; the first
+/// one on a tie.
+pub(super) fn argmin_by(values: &[f64], keep: impl Fn(usize) -> bool) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, &v) in values.iter().enumerate() {
+        if !keep(i) {
+            continue;
+        }
+        let v = nan_as_inf(v);
+        if best.is_none_or(|(_, b)| v < b) {
+            best = Some((i, v));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+/// `inf` for NaN, else `v`.
+pub(super) fn nan_as_inf(v: f64) -> f64 {
+    if v.is_nan() { f64::INFINITY } else { v }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn argmin_skips_nan_and_filters() {
+        let v = [f64::NAN, 3.0, 1.0, 1.0, f64::INFINITY];
+        assert_eq!(argmin_by(&v, |_| true), Some(2));
+        assert_eq!(argmin_by(&v, |i| i != 2), Some(3));
+        assert_eq!(argmin_by(&v, |i| i == 0 || i == 4), Some(0));
+        assert_eq!(argmin_by(&v, |_| false), None);
+    }
+}

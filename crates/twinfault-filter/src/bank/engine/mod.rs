@@ -1,0 +1,347 @@
+//! The machinery that the batch and the online bank share: an [`Engine`] owns the model, one
+//! [`Observer`] (an EKF and its records) per mode, the detector and the isolation tracker, with
+//! every buffer allocated once. This file builds it, starts a trajectory and steps the observers;
+//! `step.rs` steps one observer (batching the model's transitions), `history.rs` keeps the
+//! nominal observer's estimates that the stuck observers start from, and `verdict.rs` turns the
+//! records into a [`Diagnosis`](crate::Diagnosis).
+
+mod history;
+mod step;
+mod verdict;
+
+use nalgebra::DMatrix;
+
+use self::history::NominalHistory;
+use super::config::ValidatedBankConfig;
+use super::isolation::IsolationTracker;
+use crate::batch::Slot;
+use crate::detect::{Detection, ResidualDetector};
+use crate::ekf::EkfCore;
+use crate::error::FilterError;
+use crate::model::{DynamicsModel, ModelDims};
+use crate::modes::{AugmentedScratch, Mode};
+
+/// One observer: the EKF of its mode and its per-step records.
+pub(crate) struct Observer<Mem> {
+    pub(crate) mode: Mode,
+    core: EkfCore<Mem>,
+    p0: DMatrix<f64>,
+    pub(crate) sq: Vec<f64>,
+    pub(crate) ll: Vec<f64>,
+    trace_s: f64,
+    diverged: Option<usize>,
+    /// Why the observer failed, when `diverged` is set.
+    failure: Option<String>,
+    /// First held step of a plain stuck observer; `usize::MAX` while not scheduled.
+    onset: usize,
+    hold: Option<f64>,
+    trace_z: Vec<f64>,
+    trace_x: Vec<f64>,
+}
+
+/// Everything a batch or online bank needs, with all buffers allocated once.
+pub(crate) struct Engine<M: DynamicsModel> {
+    pub(crate) model: M,
+    pub(crate) cfg: ValidatedBankConfig,
+    pub(crate) obs: Vec<Observer<M::Memory>>,
+    pub(crate) detector: ResidualDetector,
+    pub(crate) tracker: IsolationTracker,
+    u_buf: Vec<f64>,
+    aug: AugmentedScratch,
+    x0: Vec<f64>,
+    x0_aug: Vec<f64>,
+    ll_row: Vec<f64>,
+    /// The fault observers that run from the first step (the likelihood-ratio detector's), and
+    /// their ratios of the current step.
+    pub(super) from_start: Vec<usize>,
+    ratios: Vec<f64>,
+    window_trace: Vec<Option<f64>>,
+    /// Per observer in `from_start`, its likelihood-ratio CUSUM after each step (traces only).
+    cusum_trace: Vec<Vec<f64>>,
+    pub(crate) steps: usize,
+    /// The reported observers `obs[..visible]` (those of the configured modes); the rest are
+    /// onset observers.
+    pub(crate) visible: usize,
+    /// The onset the plain stuck observers held from, when it did not come from an alarm (an
+    /// [`OnsetSource`](crate::OnsetSource) other than `detection`, or a given onset).
+    pub(super) stuck_onset: Option<usize>,
+    /// Per observer, its batched transition of the coming step.
+    slots: Vec<Slot<M::Memory>>,
+    /// Whether to batch the observers' transitions: exact Jacobians are configured and the model
+    /// has not declined a batch.
+    batching: bool,
+    /// Outputs of a recording call (never read).
+    rec_x: Vec<f64>,
+    rec_dx: DMatrix<f64>,
+    /// The nominal observer's estimates after each step (`x̂`, `P`, memory), kept when the bank
+    /// has plain stuck observers: before its onset a stuck observer is the nominal one, so it
+    /// starts from here at its onset instead of recomputing the steps before.
+    history: NominalHistory<M::Memory>,
+}
+
+pub(crate) fn check_sample(
+    what: &'static str,
+    v: &[f64],
+    expected: usize,
+) -> Result<(), FilterError> {
+    if v.len() != expected {
+        return Err(FilterError::DimensionMismatch {
+            what,
+            expected,
+            found: v.len(),
+        });
+    }
+    if let Some((index, &value)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+        return Err(FilterError::InvalidValue { what, index, value });
+    }
+    Ok(())
+}
+
+impl<M: DynamicsModel> Engine<M> {
+    pub(crate) fn new(model: M, cfg: ValidatedBankConfig) -> Result<Self, FilterError> {
+        let dims = ModelDims::of(&model);
+        if dims != cfg.dims {
+            return Err(FilterError::config(
+                "modes",
+                format!(
+                    "configuration was checked for dimensions {:?}, the model has {dims:?}",
+                    cfg.dims
+                ),
+            ));
+        }
+        let (n, m, p) = (dims.state, dims.input, dims.measurement);
+        let raw = &cfg.raw;
+        // The onset observers of a likelihood change point follow the reported ones.
+        let mut all_modes = cfg.modes.clone();
+        if raw.onset.uses_onset_observers() {
+            all_modes.extend(
+                cfg.modes
+                    .iter()
+                    .filter_map(|m| match *m {
+                        Mode::Stuck { input } => Some(Mode::StuckAugmented { input }),
+                        _ => None,
+                    })
+                    .filter(|m| !cfg.modes.contains(m)),
+            );
+        }
+        let mut obs = Vec::with_capacity(all_modes.len());
+        for &mode in &all_modes {
+            let (q, p0) = if mode.is_augmented() {
+                let (walk, initial) = if mode.offset_input().is_some() {
+                    (
+                        raw.augmented.offset_random_walk_variance,
+                        raw.augmented.offset_initial_variance,
+                    )
+                } else {
+                    (
+                        raw.augmented.random_walk_variance,
+                        raw.augmented.initial_variance,
+                    )
+                };
+                let mut q = DMatrix::zeros(n + 1, n + 1);
+                q.view_mut((0, 0), (n, n)).copy_from(&cfg.noise.process);
+                q[(n, n)] = walk;
+                let mut p0 = DMatrix::zeros(n + 1, n + 1);
+                p0.view_mut((0, 0), (n, n)).copy_from(&cfg.noise.initial);
+                p0[(n, n)] = initial;
+                (q, p0)
+            } else {
+                (cfg.noise.process.clone(), cfg.noise.initial.clone())
+            };
+            let dim = q.nrows();
+            let core = EkfCore::from_parts(
+                &vec![0.0; dim],
+                p0.clone(),
+                q,
+                cfg.noise.measurement.clone(),
+                m,
+                raw.ekf.jacobian.clone(),
+                model.initial_memory(),
+            )?;
+            obs.push(Observer {
+                mode,
+                core,
+                p0,
+                sq: Vec::new(),
+                ll: Vec::new(),
+                trace_s: f64::NAN,
+                diverged: None,
+                failure: None,
+                onset: usize::MAX,
+                hold: None,
+                trace_z: Vec::new(),
+                trace_x: Vec::new(),
+            });
+        }
+        let detector = ResidualDetector::new(&raw.detection)?;
+        let modes = cfg.modes.len();
+        let from_start: Vec<usize> = (0..all_modes.len())
+            .filter(|&i| all_modes[i].is_augmented())
+            .collect();
+        Ok(Engine {
+            model,
+            obs,
+            detector,
+            tracker: IsolationTracker::default(),
+            u_buf: vec![0.0; m],
+            aug: AugmentedScratch::new(n, m, p),
+            x0: vec![0.0; n],
+            x0_aug: vec![0.0; n + 1],
+            ll_row: vec![0.0; modes],
+            ratios: vec![0.0; from_start.len()],
+            cusum_trace: vec![Vec::new(); from_start.len()],
+            from_start,
+            window_trace: Vec::new(),
+            steps: 0,
+            slots: (0..all_modes.len()).map(|_| Slot::new(n, m)).collect(),
+            visible: modes,
+            stuck_onset: None,
+            batching: raw.ekf.jacobian.exact,
+            rec_x: vec![0.0; n + 1],
+            rec_dx: DMatrix::zeros(n + 1, n + 1),
+            history: NominalHistory::new(cfg.modes.iter().any(|m| matches!(m, Mode::Stuck { .. }))),
+            cfg,
+        })
+    }
+
+    pub(crate) fn dims(&self) -> ModelDims {
+        self.cfg.dims
+    }
+
+    /// Starts a trajectory at `x0`.
+    pub(crate) fn reset(&mut self, x0: &[f64]) -> Result<(), FilterError> {
+        check_sample("initial state x0", x0, self.cfg.dims.state)?;
+        let n = x0.len();
+        self.x0.copy_from_slice(x0);
+        self.x0_aug[..n].copy_from_slice(x0);
+        for o in &mut self.obs {
+            let start = if o.core.dims().0 == n {
+                &self.x0[..]
+            } else {
+                &self.x0_aug[..]
+            };
+            o.core.reset(start, &o.p0, self.model.initial_memory())?;
+            o.sq.clear();
+            o.ll.clear();
+            o.trace_z.clear();
+            o.trace_x.clear();
+            o.diverged = None;
+            o.failure = None;
+            o.hold = None;
+            o.trace_s = f64::NAN;
+            o.onset = if matches!(o.mode, Mode::Stuck { .. }) {
+                usize::MAX
+            } else {
+                0
+            };
+        }
+        self.slots.iter_mut().for_each(Slot::clear);
+        self.stuck_onset = None;
+        self.history.len = 0;
+        self.detector.reset();
+        self.tracker.reset();
+        self.window_trace.clear();
+        self.cusum_trace.iter_mut().for_each(Vec::clear);
+        self.steps = 0;
+        Ok(())
+    }
+
+    /// Steps the nominal and augmented observers (and, if `with_stuck`, the plain stuck ones) at
+    /// step `k = self.steps`, feeds the detector, returns a new detection.
+    pub(crate) fn step_main(
+        &mut self,
+        u: &[f64],
+        z: &[f64],
+        u_prev: &[f64],
+        with_stuck: bool,
+    ) -> Option<Detection> {
+        let k = self.steps;
+        let include = |mode: &Mode| with_stuck || !matches!(mode, Mode::Stuck { .. });
+        self.batch_step(k, u, u_prev, include);
+        for i in 0..self.obs.len() {
+            if include(&self.obs[i].mode) {
+                self.step_observer(i, k, u, z, u_prev);
+            }
+        }
+        let nom = &self.obs[self.cfg.nominal];
+        if self.history.keep && nom.diverged.is_none() {
+            self.history.push(&nom.core);
+        }
+        let det = self.feed_detector(k);
+        if self.cfg.raw.trace {
+            self.window_trace.push(self.detector.window_rmse());
+            let mut g = self.detector.likelihood_cusums();
+            for c in &mut self.cusum_trace {
+                c.push(g.next().unwrap_or(0.0));
+            }
+        }
+        self.steps += 1;
+        det
+    }
+
+    /// Feeds step `k` of the nominal observer (and of the fault observers running from the first
+    /// step, for the likelihood ratio) to the detector; returns a new detection.
+    pub(super) fn feed_detector(&mut self, k: usize) -> Option<Detection> {
+        let nom = &self.obs[self.cfg.nominal];
+        let det = self.detector.push(nom.sq[k], nom.trace_s);
+        if self.from_start.is_empty() {
+            return det;
+        }
+        let ll = nom.ll[k];
+        for (r, &i) in self.ratios.iter_mut().zip(&self.from_start) {
+            *r = self.obs[i].ll[k] - ll;
+        }
+        det.or(self.detector.push_likelihood_ratios(&self.ratios))
+    }
+
+    /// Runs every plain stuck observer `i` from step 0 through `upto` (inclusive) with its input
+    /// held from `onset(i)` on.
+    pub(crate) fn run_stuck<'a>(
+        &mut self,
+        onset: impl Fn(usize) -> usize,
+        upto: usize,
+        sample: impl Fn(usize) -> (&'a [f64], &'a [f64]),
+    ) {
+        let is_stuck = |mode: &Mode| matches!(mode, Mode::Stuck { .. });
+        let mut start = upto + 1;
+        for i in 0..self.obs.len() {
+            if !is_stuck(&self.obs[i].mode) {
+                continue;
+            }
+            let onset = onset(i);
+            self.obs[i].onset = onset;
+            if self.obs[i].sq.is_empty() {
+                self.start_from_nominal(i, onset.min(upto + 1));
+            }
+            start = start.min(self.obs[i].sq.len());
+        }
+        // In lockstep, so that their transitions can be batched.
+        for k in start..=upto {
+            let (u, z) = sample(k);
+            let (u_prev, _) = sample(k.saturating_sub(1));
+            self.batch_step(k, u, u_prev, is_stuck);
+            for i in 0..self.obs.len() {
+                if is_stuck(&self.obs[i].mode) && self.obs[i].sq.len() == k {
+                    self.step_observer(i, k, u, z, u_prev);
+                }
+            }
+        }
+    }
+
+    /// Whether the plain stuck observers have been started.
+    pub(crate) fn stuck_started(&self) -> bool {
+        self.obs
+            .iter()
+            .all(|o| !matches!(o.mode, Mode::Stuck { .. }) || o.onset != usize::MAX)
+    }
+
+    /// Log-likelihoods of step `k` for every observer, with not-yet-started stuck observers
+    /// taking the nominal one's (they equal it until their onset).
+    pub(crate) fn ll_row(&mut self, k: usize) -> &[f64] {
+        let nominal = self.obs[self.cfg.nominal].ll[k];
+        for (r, o) in self.ll_row.iter_mut().zip(&self.obs) {
+            *r = o.ll.get(k).copied().unwrap_or(nominal);
+        }
+        &self.ll_row
+    }
+}
