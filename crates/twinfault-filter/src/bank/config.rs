@@ -267,6 +267,14 @@ impl BankConfig {
         for (field, v) in [
             ("augmented.random_walk_variance", a.random_walk_variance),
             ("augmented.initial_variance", a.initial_variance),
+            (
+                "augmented.offset_random_walk_variance",
+                a.offset_random_walk_variance,
+            ),
+            (
+                "augmented.offset_initial_variance",
+                a.offset_initial_variance,
+            ),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(FilterError::config(
@@ -327,6 +335,7 @@ impl BankConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ekf::Covariance;
 
     #[test]
     fn mode_list_checks_name_the_field() {
@@ -365,5 +374,59 @@ mod tests {
                 Mode::Stuck { input: 1 }
             ]
         );
+    }
+
+    /// Every variance of the configuration (`Q`, `R`, `P_0`, the augmented observers' random
+    /// walks and initial variances) is checked: a NaN, an infinity or a negative value is refused
+    /// with the field's name; zero is accepted where it means something (all but `R`).
+    #[test]
+    fn every_variance_is_checked() {
+        let dims = ModelDims {
+            state: 2,
+            input: 2,
+            measurement: 1,
+        };
+        let refused_field = |c: &BankConfig| match c.check(dims) {
+            Err(FilterError::InvalidConfig { field, .. }) => field,
+            other => panic!("expected an invalid-configuration error, got {other:?}"),
+        };
+        type Set = fn(&mut BankConfig, f64);
+        let variances: [(&str, Set); 7] = [
+            ("ekf.process_noise", |c, v| {
+                c.ekf.process_noise = Covariance::Isotropic(v)
+            }),
+            ("ekf.measurement_noise", |c, v| {
+                c.ekf.measurement_noise = Covariance::Isotropic(v)
+            }),
+            ("ekf.initial_covariance", |c, v| {
+                c.ekf.initial_covariance = Covariance::Isotropic(v)
+            }),
+            ("augmented.random_walk_variance", |c, v| {
+                c.augmented.random_walk_variance = v
+            }),
+            ("augmented.initial_variance", |c, v| {
+                c.augmented.initial_variance = v
+            }),
+            ("augmented.offset_random_walk_variance", |c, v| {
+                c.augmented.offset_random_walk_variance = v
+            }),
+            ("augmented.offset_initial_variance", |c, v| {
+                c.augmented.offset_initial_variance = v
+            }),
+        ];
+        for (field, set) in variances {
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -1e-6] {
+                let mut c = BankConfig::default();
+                set(&mut c, bad);
+                assert_eq!(refused_field(&c), field, "{field} = {bad}");
+            }
+            let mut c = BankConfig::default();
+            set(&mut c, 0.0);
+            if field == "ekf.measurement_noise" {
+                assert_eq!(refused_field(&c), field, "R must be positive definite");
+            } else {
+                assert!(c.check(dims).is_ok(), "{field} = 0 is a valid variance");
+            }
+        }
     }
 }
