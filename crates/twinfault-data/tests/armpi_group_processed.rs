@@ -51,13 +51,39 @@ fn group_file(stem: &str) -> Vec<[f64; 6]> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/data/group_processed")
         .join(format!("{stem}.csv"));
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    assert_eq!(lines.next(), Some("col1,col2,col3,col4,col5,col6"));
-    lines
-        .map(|line| {
-            let v: Vec<f64> = line.split(',').map(|c| c.trim().parse().unwrap()).collect();
-            v.try_into().expect("six columns")
+    let fail = |e: csv::Error| -> ! { panic!("{}: {e}", path.display()) };
+    // Header cells exactly as the group wrote them, value cells trimmed.
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::Fields)
+        .from_path(&path)
+        .unwrap_or_else(|e| fail(e));
+    let header = reader.headers().unwrap_or_else(|e| fail(e));
+    assert_eq!(
+        header.iter().collect::<Vec<_>>(),
+        ["col1", "col2", "col3", "col4", "col5", "col6"],
+        "{}: header",
+        path.display()
+    );
+    reader
+        .records()
+        .map(|record| {
+            let record = record.unwrap_or_else(|e| fail(e));
+            let line = record.position().map_or(0, |p| p.line());
+            let cells: Vec<f64> = record
+                .iter()
+                .map(|c| {
+                    c.parse().unwrap_or_else(|e| {
+                        panic!("{}:{line}: `{c}` is not a number: {e}", path.display())
+                    })
+                })
+                .collect();
+            cells.try_into().unwrap_or_else(|c: Vec<f64>| {
+                panic!(
+                    "{}:{line}: {} columns, expected six",
+                    path.display(),
+                    c.len()
+                )
+            })
         })
         .collect()
 }

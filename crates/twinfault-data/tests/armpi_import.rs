@@ -1,8 +1,8 @@
 //! The real ArmPi FPV recordings shipped in `robots/armpi_fpv/recordings/2024-10-03/`, imported
 //! with the research group's protocol and checked against an independent re-implementation in
-//! this file: its own CSV splitting, interpolation, command reconstruction and a hand-written
-//! forward kinematics from the URDF's joint offsets (none of the importer's or the robot crate's
-//! code).
+//! this file: its own CSV reading (the csv crate directly), interpolation, command reconstruction
+//! and a hand-written forward kinematics from the URDF's joint offsets (none of the importer's or
+//! the robot crate's code).
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -100,17 +100,32 @@ struct RawCsv {
 
 impl RawCsv {
     fn read(path: &Path) -> Self {
-        let text = std::fs::read_to_string(path).unwrap();
-        let mut lines = text.lines();
-        let header = lines
-            .next()
-            .unwrap()
-            .split(',')
-            .map(|s| s.trim().to_string())
+        let fail = |e: csv::Error| -> ! { panic!("{}: {e}", path.display()) };
+        let mut reader = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .flexible(true)
+            .from_path(path)
+            .unwrap_or_else(|e| fail(e));
+        let header = reader
+            .headers()
+            .unwrap_or_else(|e| fail(e))
+            .iter()
+            .map(str::to_string)
             .collect();
-        let rows = lines
-            .filter(|l| !l.trim().is_empty())
-            .map(|l| l.split(',').map(|c| c.trim().parse().unwrap()).collect())
+        let rows = reader
+            .records()
+            .map(|record| {
+                let record = record.unwrap_or_else(|e| fail(e));
+                let line = record.position().map_or(0, |p| p.line());
+                record
+                    .iter()
+                    .map(|c| {
+                        c.parse().unwrap_or_else(|e| {
+                            panic!("{}:{line}: `{c}` is not a number: {e}", path.display())
+                        })
+                    })
+                    .collect()
+            })
             .collect();
         Self { header, rows }
     }

@@ -43,26 +43,49 @@ impl Corpus {
         self.dir.path().join("label_0").join(name)
     }
 
-    fn lines(&self, name: &str) -> Vec<String> {
-        std::fs::read_to_string(self.file(name))
-            .unwrap()
-            .lines()
-            .map(str::to_string)
+    /// The rows of file `name`, header first, read with the csv crate: row `i` is line `i + 1`.
+    fn rows(&self, name: &str) -> Vec<Vec<String>> {
+        let path = self.file(name);
+        let fail = |e: csv::Error| -> ! { panic!("{}: {e}", path.display()) };
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .from_path(&path)
+            .unwrap_or_else(|e| fail(e));
+        reader
+            .records()
+            .enumerate()
+            .map(|(i, record)| {
+                let record = record.unwrap_or_else(|e| fail(e));
+                let line = record.position().map_or(0, |p| p.line());
+                assert_eq!(line, i as u64 + 1, "{}: a blank line", path.display());
+                record.iter().map(str::to_string).collect()
+            })
             .collect()
     }
 
-    fn write_lines(&self, name: &str, lines: &[String]) {
-        std::fs::write(self.file(name), lines.join("\n") + "\n").unwrap();
+    /// Writes `rows` to file `name` with the csv crate, one line each, ended by `\n`.
+    fn write_rows(&self, name: &str, rows: &[Vec<String>]) {
+        let path = self.file(name);
+        let fail = |e: csv::Error| -> ! { panic!("{}: {e}", path.display()) };
+        let mut writer = csv::WriterBuilder::new()
+            .flexible(true)
+            .from_path(&path)
+            .unwrap_or_else(|e| fail(e));
+        for row in rows {
+            writer.write_record(row).unwrap_or_else(|e| fail(e));
+        }
+        writer
+            .flush()
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     }
 
     /// Replaces the cell of `column` on 1-based `line`.
     fn set_cell(&self, name: &str, line: usize, column: &str, value: &str) {
-        let mut lines = self.lines(name);
-        let col = lines[0].split(',').position(|h| h == column).unwrap();
-        let mut cells: Vec<&str> = lines[line - 1].split(',').collect();
-        cells[col] = value;
-        lines[line - 1] = cells.join(",");
-        self.write_lines(name, &lines);
+        let mut rows = self.rows(name);
+        let col = rows[0].iter().position(|h| h == column).unwrap();
+        rows[line - 1][col] = value.to_string();
+        self.write_rows(name, &rows);
     }
 
     fn import(&self) -> Result<usize, DataError> {
@@ -118,9 +141,11 @@ fn a_missing_file_is_named() {
 #[test]
 fn a_missing_column_names_the_header_line() {
     let c = Corpus::new();
-    let mut lines = c.lines(POS);
-    lines[0] = lines[0].replace("motor_4", "motor_four");
-    c.write_lines(POS, &lines);
+    let mut rows = c.rows(POS);
+    for cell in &mut rows[0] {
+        *cell = cell.replace("motor_4", "motor_four");
+    }
+    c.write_rows(POS, &rows);
     c.expect_csv_error(POS, 1, "motor_4", &["no such column", "motor_four"]);
 }
 
@@ -134,20 +159,18 @@ fn a_non_numeric_cell_is_named() {
 #[test]
 fn timestamps_out_of_order_are_named() {
     let c = Corpus::new();
-    let lines = c.lines(POS);
-    let t200 = lines[199].split(',').next().unwrap().to_string();
-    let t201 = lines[200].split(',').next().unwrap().to_string();
-    c.set_cell(POS, 200, "timestamp", &t201);
-    c.set_cell(POS, 201, "timestamp", &t200);
+    let rows = c.rows(POS);
+    c.set_cell(POS, 200, "timestamp", &rows[200][0]);
+    c.set_cell(POS, 201, "timestamp", &rows[199][0]);
     c.expect_csv_error(POS, 201, "timestamp", &["not after", "line 200"]);
 }
 
 #[test]
 fn a_run_with_too_few_command_rows_is_named() {
     let c = Corpus::new();
-    let mut lines = c.lines(CMD);
-    lines.truncate(lines.len() - 2);
-    c.write_lines(CMD, &lines);
+    let mut rows = c.rows(CMD);
+    rows.truncate(rows.len() - 2);
+    c.write_rows(CMD, &rows);
     // 68 rows: runs 1..9 are complete, run 10 starts on line 2 + 63 = 65 with 5 rows.
     c.expect_csv_error(CMD, 65, "timestamp", &["run 10", "only 5 of the 7"]);
 }
@@ -155,9 +178,9 @@ fn a_run_with_too_few_command_rows_is_named() {
 #[test]
 fn a_duration_file_shorter_than_the_commands_is_named() {
     let c = Corpus::new();
-    let mut lines = c.lines(DUR);
-    lines.truncate(lines.len() - 7);
-    c.write_lines(DUR, &lines);
+    let mut rows = c.rows(DUR);
+    rows.truncate(rows.len() - 7);
+    c.write_rows(DUR, &rows);
     c.expect_csv_error(DUR, 65, "timestamp", &["63 rows", "has 70"]);
 }
 
@@ -171,9 +194,9 @@ fn a_duration_timestamp_that_differs_from_the_command_is_named() {
 #[test]
 fn a_motor_without_valid_readings_in_a_run_is_named() {
     let c = Corpus::new();
-    let cmd = c.lines(CMD);
-    let pos = c.lines(POS);
-    let time = |l: &str| -> f64 { l.split(',').next().unwrap().parse().unwrap() };
+    let cmd = c.rows(CMD);
+    let pos = c.rows(POS);
+    let time = |row: &[String]| -> f64 { row[0].parse().unwrap() };
     // Run 3 (0-based 2): first movement command on data row 7 * 2 + 1, i.e. line 17.
     let send = time(&cmd[16]);
     let start = (1..pos.len())
