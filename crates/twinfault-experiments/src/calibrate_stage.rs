@@ -4,7 +4,7 @@
 
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{BankConfig, Calibration};
-use twinfault_learn::{Precision, Surrogate};
+use twinfault_learn::Surrogate;
 
 use crate::artifacts::{BankModels, DetectorRow};
 use crate::config::Experiment;
@@ -111,7 +111,7 @@ pub(crate) fn calibrate_all(
 ) -> Result<BankModels, ExperimentError> {
     let c = &exp.config;
     let m = exp.diagnosed();
-    let model = SurrogateModel::new(surrogate.to_step(Precision::F32));
+    let model = SurrogateModel::new(surrogate.to_step::<f32>());
     let input = SurrogateInput { diagnosed: m };
     let surrogate_q = one_step_error_variance(
         &model,

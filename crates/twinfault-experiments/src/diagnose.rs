@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use twinfault_data::{Dataset, Trajectory};
-use twinfault_learn::{Precision, Surrogate};
+use twinfault_learn::Surrogate;
 use twinfault_results::csv_text;
 
 use crate::artifacts::{BANK_FILE, BankModels, SURROGATE_DIR};
@@ -81,7 +81,7 @@ pub fn diagnose(
             ),
         });
     }
-    let model = SurrogateModel::new(surrogate.to_step(Precision::F32));
+    let model = SurrogateModel::new(surrogate.to_step::<f32>());
     let refs: Vec<&Trajectory> = data.trajectories.iter().collect();
     let verdicts = run_bank(
         &model,

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use twinfault_data::{Trajectory, write_file_atomic};
 use twinfault_filter::{BankConfig, DecisionRule};
-use twinfault_learn::{Precision, surrogate_metrics};
+use twinfault_learn::surrogate_metrics;
 
 use crate::config::Experiment;
 use crate::datasets::{real_conditions, split, spread};
@@ -111,7 +111,7 @@ pub(crate) fn evaluate_all(
     }
     sets.retain(|(name, _, _)| keep_set(name));
 
-    let surrogate = SurrogateModel::new(prepared.surrogate.to_step(Precision::F32));
+    let surrogate = SurrogateModel::new(prepared.surrogate.to_step::<f32>());
     let mut test_sets = BTreeMap::new();
     let mut predictions = Vec::new();
     let mut timing = Vec::new();
@@ -347,7 +347,7 @@ pub(crate) fn evaluate_all(
     // Surrogate quality: `twin` on the clean healthy twin runs it held out for early stopping,
     // `twin_test` on the healthy twin test runs (which carry the logging artifacts when the
     // twin is configured with them), `real_healthy` on the healthy real runs.
-    let step = prepared.surrogate.to_step(Precision::F64);
+    let step = prepared.surrogate.to_step::<f64>();
     let twin_clean: Vec<Trajectory> = prepared
         .twin
         .trajectories
@@ -394,8 +394,8 @@ pub(crate) fn evaluate_all(
         fid = Some(fidelity(exp, data));
     }
     // The banks run the f32 step; the f64 one is timed for comparison.
-    let timing_step = prepared.surrogate.time_step_us(Precision::F32);
-    let timing_step_f64 = prepared.surrogate.time_step_us(Precision::F64);
+    let timing_step = prepared.surrogate.time_step_us::<f32>();
+    let timing_step_f64 = prepared.surrogate.time_step_us::<f64>();
     let surrogate_summary = SurrogateSummary {
         one_step_rmse_mm: one_step,
         free_run_rmse_mm: free_run,
@@ -490,7 +490,7 @@ fn mean_seconds(verdicts: &[crate::evaluate::BankVerdict]) -> f64 {
 fn free_run_trace(
     source: &str,
     tr: &Trajectory,
-    step: &twinfault_learn::SurrogateStep,
+    step: &twinfault_learn::SurrogateStep<f64>,
     m: usize,
 ) -> FreeRunTrace {
     let n = step.state_dim();

@@ -4,31 +4,31 @@
 
 use nalgebra::DMatrix;
 use twinfault_filter::{DynamicsModel, TransitionRequest};
-use twinfault_learn::{BatchScratch, LstmMemory, StepRequest, StepScratch, SurrogateStep};
+use twinfault_learn::{BatchScratch, LstmMemory, Real, StepRequest, StepScratch, SurrogateStep};
 use twinfault_robot::RobotModel;
 use twinfault_twin::{ArmSim, JointState, ServoMemory, SimParams, TwinConfig};
 
 /// The surrogate as a filter model. State `[x, y, z, q_1..q_M]` (m, rad), input the M diagnosed
 /// commands, measurement the end-effector position `[x, y, z]`.
-pub struct SurrogateModel {
-    step: SurrogateStep,
-    scratch: StepScratch,
+pub struct SurrogateModel<T: Real = f32> {
+    step: SurrogateStep<T>,
+    scratch: StepScratch<T>,
     dx: Vec<f64>,
     du: Vec<f64>,
-    batch: BatchScratch,
+    batch: BatchScratch<T>,
     /// Row-major Jacobians of a batch, one pair per request.
     batch_jacobians: Vec<(Vec<f64>, Vec<f64>)>,
 }
 
-impl Clone for SurrogateModel {
+impl<T: Real> Clone for SurrogateModel<T> {
     fn clone(&self) -> Self {
         Self::new(self.step.clone())
     }
 }
 
-impl SurrogateModel {
+impl<T: Real> SurrogateModel<T> {
     /// Wraps a plain-Rust surrogate step.
-    pub fn new(step: SurrogateStep) -> Self {
+    pub fn new(step: SurrogateStep<T>) -> Self {
         let (n, m) = (step.state_dim(), step.input_dim());
         Self {
             scratch: step.scratch(),
@@ -41,12 +41,12 @@ impl SurrogateModel {
     }
 
     /// The wrapped step.
-    pub fn step(&self) -> &SurrogateStep {
+    pub fn step(&self) -> &SurrogateStep<T> {
         &self.step
     }
 }
 
-impl DynamicsModel for SurrogateModel {
+impl<T: Real> DynamicsModel for SurrogateModel<T> {
     type Memory = LstmMemory;
 
     fn state_dim(&self) -> usize {

@@ -9,15 +9,11 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use twinfault_learn::surrogate::data::Normalization;
-use twinfault_learn::{Precision, Surrogate, SurrogateConfig};
+use twinfault_learn::{Real, Surrogate, SurrogateConfig};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let precision = if args.first().is_some_and(|a| a == "f64") {
-        Precision::F64
-    } else {
-        Precision::F32
-    };
+    let f64 = args.first().is_some_and(|a| a == "f64");
     let jacobian = args.get(1).is_none_or(|a| a == "jacobian");
     let iters: usize = args
         .get(2)
@@ -27,7 +23,16 @@ fn main() {
     let refs: Vec<_> = data.iter().collect();
     let norm = Normalization::fit(&refs, synthetic::DIAGNOSED);
     let s = Surrogate::untrained(norm, &SurrogateConfig::default()).expect("default config");
-    let step = s.to_step(precision);
+    if f64 {
+        run::<f64>(&s, jacobian, iters);
+    } else {
+        run::<f32>(&s, jacobian, iters);
+    }
+}
+
+/// `iters` steps in `T` (with the exact state Jacobian if `jacobian`) and their wall time.
+fn run<T: Real>(s: &Surrogate, jacobian: bool, iters: usize) {
+    let step = s.to_step::<T>();
     let x = s.normalization().state.mean.clone();
     let u = s.normalization().command.mean.clone();
     let n = x.len();
@@ -52,7 +57,8 @@ fn main() {
         );
     }
     println!(
-        "{precision:?} jacobian={jacobian}: {:.3} us per step (wall)",
+        "{} jacobian={jacobian}: {:.3} us per step (wall)",
+        std::any::type_name::<T>(),
         t.elapsed().as_secs_f64() * 1e6 / iters as f64
     );
 }

@@ -10,7 +10,8 @@ mod synthetic;
 
 use std::time::Instant;
 
-use twinfault_learn::{Precision, SurrogateConfig, surrogate_metrics, train_surrogate};
+use twinfault_data::Trajectory;
+use twinfault_learn::{Real, Surrogate, SurrogateConfig, surrogate_metrics, train_surrogate};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut trajectories = 400usize;
@@ -61,21 +62,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "trained {} epochs ({:?}) in {:.1} s, best epoch {} val {:.5}",
         report.epochs_run, report.stopped, report.seconds, report.best_epoch, report.best_val_loss
     );
-    for precision in [Precision::F64, Precision::F32] {
-        let m = surrogate_metrics(&surrogate.to_step(precision), &held_out, 10.0)?;
-        println!(
-            "{precision:?}: one-step RMSE {:.3} mm, free-run RMSE {:.3} mm over {} held-out trajectories",
-            m.one_step_rmse_mm, m.free_run_rmse_mm, m.trajectories
-        );
-        let timing = surrogate.time_step_us(precision);
-        println!(
-            "{precision:?}: step+Jacobian {:.2} us, step {:.2} us, burn step {:.1} us",
-            timing.step_us, timing.step_only_us, timing.step_burn_us
-        );
-    }
+    report_step::<f64>(&surrogate, &held_out)?;
+    report_step::<f32>(&surrogate, &held_out)?;
     if let Some(dir) = save {
         surrogate.save(&dir)?;
         println!("saved to {}", dir.display());
     }
+    Ok(())
+}
+
+/// Held-out accuracy and step cost of the plain-Rust step in `T`.
+fn report_step<T: Real>(
+    surrogate: &Surrogate,
+    held_out: &[Trajectory],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let precision = std::any::type_name::<T>();
+    let m = surrogate_metrics(&surrogate.to_step::<T>(), held_out, 10.0)?;
+    println!(
+        "{precision}: one-step RMSE {:.3} mm, free-run RMSE {:.3} mm over {} held-out trajectories",
+        m.one_step_rmse_mm, m.free_run_rmse_mm, m.trajectories
+    );
+    let timing = surrogate.time_step_us::<T>();
+    println!(
+        "{precision}: step+Jacobian {:.2} us, step {:.2} us, burn step {:.1} us",
+        timing.step_us, timing.step_only_us, timing.step_burn_us
+    );
     Ok(())
 }

@@ -8,9 +8,11 @@
 use std::fmt::Debug;
 use std::ops::{Add, Mul, Sub};
 
-/// Floating-point element of the plain-Rust kernel (`f32` or `f64`).
+/// Floating-point element of the plain-Rust kernel: `f32` or `f64` (sealed, no other type can
+/// implement it). The precision of a [`SurrogateStep`](crate::SurrogateStep) and its scratch.
 pub trait Real:
-    Copy
+    sealed::Sealed
+    + Copy
     + Debug
     + Default
     + Send
@@ -26,6 +28,8 @@ pub trait Real:
     const ZERO: Self;
     /// 1.
     const ONE: Self;
+    /// The machine epsilon.
+    const EPSILON: Self;
     /// Conversion from `f64` (rounding for `f32`).
     fn from_f64(v: f64) -> Self;
     /// Conversion to `f64` (exact).
@@ -35,7 +39,7 @@ pub trait Real:
     /// Columns accumulated together in the forward product: four [`Real::Vector`]s (32 `f32`
     /// or 16 `f64` lanes).
     const BLOCK: usize;
-    /// The explicit SIMD vector of a quarter block, for [`CellWeights::preactivations_batch`].
+    /// The explicit SIMD vector of a quarter block, for the batched forward product.
     type Vector: Copy + Add<Output = Self::Vector> + Mul<Output = Self::Vector>;
     /// A vector from the first `BLOCK / 4` values of `s`.
     fn load(s: &[Self]) -> Self::Vector;
@@ -43,6 +47,13 @@ pub trait Real:
     fn splat(self) -> Self::Vector;
     /// Writes `v` into the first `BLOCK / 4` values of `out`.
     fn store(v: Self::Vector, out: &mut [Self]);
+}
+
+mod sealed {
+    /// Keeps [`Real`](super::Real) to the two types the kernel is written and measured for.
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
 }
 
 const LN2_HI: f64 = 0.693_147_180_369_123_8;
@@ -65,6 +76,7 @@ impl Real for f64 {
     }
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
+    const EPSILON: Self = f64::EPSILON;
     #[inline(always)]
     fn from_f64(v: f64) -> Self {
         v
@@ -120,6 +132,7 @@ impl Real for f32 {
     }
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
+    const EPSILON: Self = f32::EPSILON;
     #[inline(always)]
     fn from_f64(v: f64) -> Self {
         v as f32

@@ -69,7 +69,8 @@ pub mod surrogate;
 
 pub use classifier::{Classifier, ClassifierConfig, train_classifier};
 pub use error::LearnError;
+pub use kernel::Real;
 pub use surrogate::{
-    BatchScratch, LstmMemory, Precision, StepRequest, StepScratch, Surrogate, SurrogateConfig,
+    BatchScratch, LstmMemory, StepRequest, StepScratch, Surrogate, SurrogateConfig,
     SurrogateMetrics, SurrogateStep, surrogate_metrics, train_surrogate,
 };

@@ -19,7 +19,7 @@ use twinfault_fuzz::{
     ByteMutation, Format, Mutation, Verdict, apply, apply_bytes, byte_mutations, mutations, run,
     verdict,
 };
-use twinfault_learn::{Classifier, Precision, Surrogate};
+use twinfault_learn::{Classifier, Surrogate};
 
 const JSON: Format = Format {
     nest: ("\"deep\": ", "[", "]"),
@@ -151,7 +151,7 @@ fn load(case: &Case) -> Result<Verdict, TestCaseError> {
     } else {
         let result = Surrogate::load(&dir);
         if let Ok(s) = &result {
-            let step = s.to_step(Precision::F64);
+            let step = s.to_step::<f64>();
             let norm = s.normalization();
             let mut next = vec![0.0; step.state_dim()];
             step.step(

@@ -8,7 +8,7 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use twinfault_learn::surrogate::data::{Normalization, commands, state_dim, states};
 use twinfault_learn::{
-    Precision, StepRequest, Surrogate, SurrogateConfig, surrogate_metrics, train_surrogate,
+    Real, StepRequest, Surrogate, SurrogateConfig, surrogate_metrics, train_surrogate,
 };
 
 fn small_config() -> SurrogateConfig {
@@ -49,40 +49,43 @@ fn random_inputs(s: &Surrogate, rng: &mut Xoshiro256PlusPlus) -> (Vec<f64>, Vec<
     (x, u)
 }
 
+/// The plain step in `T` of an untrained `layers`-layer surrogate stays within 1e-5 of burn's
+/// forward over 25 steps.
+fn check_plain_step_against_burn<T: Real>(layers: usize) {
+    let s = untrained(64, layers, 3);
+    let step = s.to_step::<T>();
+    let mut burn = s.burn_stepper();
+    let mut mem = step.initial_memory();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+    let mut worst = 0.0f64;
+    let mut next = vec![0.0; step.state_dim()];
+    for _ in 0..25 {
+        let (x, u) = random_inputs(&s, &mut rng);
+        let reference = burn.step(&x, &u);
+        mem = step.step(&mem, &x, &u, &mut next);
+        for (a, b) in next.iter().zip(&reference) {
+            worst = worst.max((a - b).abs());
+        }
+    }
+    assert!(
+        worst < 1e-5,
+        "{layers} layers {}: max |plain - burn| = {worst:e}",
+        std::any::type_name::<T>()
+    );
+}
+
 #[test]
 fn plain_step_matches_burn_forward_over_several_steps() {
-    for (layers, precision) in [
-        (1, Precision::F64),
-        (1, Precision::F32),
-        (2, Precision::F64),
-    ] {
-        let s = untrained(64, layers, 3);
-        let step = s.to_step(precision);
-        let mut burn = s.burn_stepper();
-        let mut mem = step.initial_memory();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
-        let mut worst = 0.0f64;
-        let mut next = vec![0.0; step.state_dim()];
-        for _ in 0..25 {
-            let (x, u) = random_inputs(&s, &mut rng);
-            let reference = burn.step(&x, &u);
-            mem = step.step(&mem, &x, &u, &mut next);
-            for (a, b) in next.iter().zip(&reference) {
-                worst = worst.max((a - b).abs());
-            }
-        }
-        assert!(
-            worst < 1e-5,
-            "{layers} layers {precision:?}: max |plain - burn| = {worst:e}"
-        );
-    }
+    check_plain_step_against_burn::<f64>(1);
+    check_plain_step_against_burn::<f32>(1);
+    check_plain_step_against_burn::<f64>(2);
 }
 
 #[test]
 fn exact_jacobian_matches_finite_differences() {
     let s = untrained(64, 1, 5);
-    let step = s.to_step(Precision::F64);
-    let step32 = s.to_step(Precision::F32);
+    let step = s.to_step::<f64>();
+    let step32 = s.to_step::<f32>();
     let (n, m) = (step.state_dim(), step.input_dim());
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(2);
     let mut mem = step.initial_memory();
@@ -132,7 +135,7 @@ fn exact_jacobian_matches_finite_differences() {
 #[test]
 fn allocation_free_step_equals_the_allocating_one() {
     let s = untrained(32, 2, 9);
-    let step = s.to_step(Precision::F64);
+    let step = s.to_step::<f64>();
     let (n, m) = (step.state_dim(), step.input_dim());
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(4);
     let mut mem_a = step.initial_memory();
@@ -167,66 +170,66 @@ fn output_bits(v: &[StepOutputs]) -> Vec<u64> {
         .collect()
 }
 
-#[test]
-fn batched_steps_are_bit_identical_to_single_steps() {
-    // Batches of 1..=6 (a partial group of four, then a second group), one and two layers,
-    // both precisions; requests with and without Jacobians; memories diverging over the steps.
-    for (layers, precision) in [
-        (1, Precision::F32),
-        (2, Precision::F32),
-        (2, Precision::F64),
-    ] {
-        let s = untrained(64, layers, 11);
-        let step = s.to_step(precision);
-        let (n, m) = (step.state_dim(), step.input_dim());
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(21);
-        let mut single = step.scratch();
-        let mut batch = step.batch_scratch();
-        for size in 1..=6 {
-            let mut mem_a: Vec<_> = (0..size).map(|_| step.initial_memory()).collect();
-            let mut mem_b = mem_a.clone();
-            for _ in 0..4 {
-                let inputs: Vec<_> = (0..size).map(|_| random_inputs(&s, &mut rng)).collect();
-                let blank: StepOutputs = (vec![0.0; n], vec![0.0; n * n], vec![0.0; n * m]);
-                let mut out_a = vec![blank; size];
-                let mut out_b = out_a.clone();
-                let wants = |o: usize| (o % 3 != 2, o.is_multiple_of(2));
-                for (o, ((x, u), mem)) in inputs.iter().zip(&mut mem_a).enumerate() {
-                    let (xn, dx, du) = &mut out_a[o];
-                    let (want_dx, want_du) = wants(o);
-                    let dx = want_dx.then_some(&mut dx[..]);
-                    let du = (want_dx && want_du).then_some(&mut du[..]);
-                    step.step_into(mem, &mut single, x, u, xn, dx, du);
-                }
-                let mut requests: Vec<StepRequest<'_>> = inputs
-                    .iter()
-                    .zip(&mut mem_b)
-                    .zip(&mut out_b)
-                    .enumerate()
-                    .map(|(o, (((x, u), memory), (xn, dx, du)))| {
-                        let (want_dx, want_du) = wants(o);
-                        StepRequest {
-                            memory,
-                            x,
-                            u,
-                            x_next: xn,
-                            dx: want_dx.then_some(&mut dx[..]),
-                            du: (want_dx && want_du).then_some(&mut du[..]),
-                        }
-                    })
-                    .collect();
-                step.step_batch(&mut requests, &mut batch);
-                drop(requests);
-                assert_eq!(mem_a, mem_b, "memories, batch of {size}");
-                assert_eq!(
-                    output_bits(&out_a),
-                    output_bits(&out_b),
-                    "outputs, batch of {size}"
-                );
-                assert!(out_a.iter().all(|(xn, _, _)| xn.iter().any(|v| *v != 0.0)));
+/// Batches of 1..=6 (a partial group of four, then a second group) of a `layers`-layer step in
+/// `T`; requests with and without Jacobians; memories diverging over the steps.
+fn check_batched_against_single<T: Real>(layers: usize) {
+    let s = untrained(64, layers, 11);
+    let step = s.to_step::<T>();
+    let (n, m) = (step.state_dim(), step.input_dim());
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(21);
+    let mut single = step.scratch();
+    let mut batch = step.batch_scratch();
+    for size in 1..=6 {
+        let mut mem_a: Vec<_> = (0..size).map(|_| step.initial_memory()).collect();
+        let mut mem_b = mem_a.clone();
+        for _ in 0..4 {
+            let inputs: Vec<_> = (0..size).map(|_| random_inputs(&s, &mut rng)).collect();
+            let blank: StepOutputs = (vec![0.0; n], vec![0.0; n * n], vec![0.0; n * m]);
+            let mut out_a = vec![blank; size];
+            let mut out_b = out_a.clone();
+            let wants = |o: usize| (o % 3 != 2, o.is_multiple_of(2));
+            for (o, ((x, u), mem)) in inputs.iter().zip(&mut mem_a).enumerate() {
+                let (xn, dx, du) = &mut out_a[o];
+                let (want_dx, want_du) = wants(o);
+                let dx = want_dx.then_some(&mut dx[..]);
+                let du = (want_dx && want_du).then_some(&mut du[..]);
+                step.step_into(mem, &mut single, x, u, xn, dx, du);
             }
+            let mut requests: Vec<StepRequest<'_>> = inputs
+                .iter()
+                .zip(&mut mem_b)
+                .zip(&mut out_b)
+                .enumerate()
+                .map(|(o, (((x, u), memory), (xn, dx, du)))| {
+                    let (want_dx, want_du) = wants(o);
+                    StepRequest {
+                        memory,
+                        x,
+                        u,
+                        x_next: xn,
+                        dx: want_dx.then_some(&mut dx[..]),
+                        du: (want_dx && want_du).then_some(&mut du[..]),
+                    }
+                })
+                .collect();
+            step.step_batch(&mut requests, &mut batch);
+            drop(requests);
+            assert_eq!(mem_a, mem_b, "memories, batch of {size}");
+            assert_eq!(
+                output_bits(&out_a),
+                output_bits(&out_b),
+                "outputs, batch of {size}"
+            );
+            assert!(out_a.iter().all(|(xn, _, _)| xn.iter().any(|v| *v != 0.0)));
         }
     }
+}
+
+#[test]
+fn batched_steps_are_bit_identical_to_single_steps() {
+    check_batched_against_single::<f32>(1);
+    check_batched_against_single::<f32>(2);
+    check_batched_against_single::<f64>(2);
 }
 
 #[test]
@@ -252,7 +255,7 @@ fn training_is_deterministic_and_reload_is_bit_identical() {
     let x = states(tr, DIAGNOSED);
     let u = commands(tr, DIAGNOSED);
     let n = state_dim(DIAGNOSED);
-    let run = |s: &Surrogate| s.to_step(Precision::F64).free_run(&x[..n], &u[DIAGNOSED..]);
+    let run = |s: &Surrogate| s.to_step::<f64>().free_run(&x[..n], &u[DIAGNOSED..]);
     let to_bits = |v: Vec<f64>| v.into_iter().map(f64::to_bits).collect::<Vec<_>>();
     assert_eq!(to_bits(run(&a)), to_bits(run(&b)));
 
@@ -292,7 +295,7 @@ fn trained_surrogate_beats_the_hold_baseline_on_synthetic_data() {
         "validation loss fell: {first} -> {}",
         report.best_val_loss
     );
-    let metrics = surrogate_metrics(&s.to_step(Precision::F64), &test, 10.0).unwrap();
+    let metrics = surrogate_metrics(&s.to_step::<f64>(), &test, 10.0).unwrap();
     // Hold baseline: predict x_k = x_{k-1} (one step) / x_k = x_0 (free run).
     let n = state_dim(DIAGNOSED);
     let (mut one, mut free, mut count) = (0.0, 0.0, 0usize);

@@ -124,7 +124,7 @@ pub(crate) fn bench_bank(config: &Path, runs_dir: &Path, count: usize, rounds: u
         let high = per_round.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         Ok((median, low, high))
     };
-    let model = SurrogateModel::new(surrogate.to_step(twinfault_learn::Precision::F32));
+    let model = SurrogateModel::new(surrogate.to_step::<f32>());
     let input = SurrogateInput { diagnosed: m };
     let (surrogate_s, low, high) = pool.install(|| {
         time(&|| {

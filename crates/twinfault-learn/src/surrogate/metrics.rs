@@ -6,8 +6,9 @@ use serde::{Deserialize, Serialize};
 use twinfault_data::Trajectory;
 
 use crate::error::LearnError;
+use crate::kernel::Real;
 use crate::surrogate::data::{check_trajectories, commands, state_dim, states};
-use crate::surrogate::inference::{Precision, SurrogateStep};
+use crate::surrogate::inference::SurrogateStep;
 use crate::surrogate::model::Surrogate;
 
 /// End-effector errors of a surrogate on a set of trajectories.
@@ -29,8 +30,8 @@ pub struct SurrogateMetrics {
 
 /// One-step and free-run end-effector RMSE of `step` on `trajectories` (free run over the first
 /// `horizon_s` seconds of each, 10 s in the paper).
-pub fn surrogate_metrics(
-    step: &SurrogateStep,
+pub fn surrogate_metrics<T: Real>(
+    step: &SurrogateStep<T>,
     trajectories: &[Trajectory],
     horizon_s: f64,
 ) -> Result<SurrogateMetrics, LearnError> {
@@ -81,15 +82,13 @@ pub struct StepTiming {
     pub step_only_us: f64,
     /// burn's forward for one step at batch 1, host -> tensor -> host: `surrogate.step_burn_us`.
     pub step_burn_us: f64,
-    /// The precision of the plain-Rust step timed.
-    pub precision: Precision,
 }
 
 impl Surrogate {
-    /// Times the plain-Rust step (with and without the exact Jacobian, in `precision`) and burn's
-    /// batch-1 step with a small in-process timer (median of 5 rounds).
-    pub fn time_step_us(&self, precision: Precision) -> StepTiming {
-        let step = self.to_step(precision);
+    /// Times the plain-Rust step (with and without the exact Jacobian, in `T`) and burn's
+    /// batch-1 step with a small in-process timer (median of 5 rounds): `time_step_us::<f32>()`.
+    pub fn time_step_us<T: Real>(&self) -> StepTiming {
+        let step = self.to_step::<T>();
         let (n, m) = (step.state_dim(), step.input_dim());
         let x: Vec<f64> = self.norm.state.mean.clone();
         let u: Vec<f64> = self.norm.command.mean.clone();
@@ -145,7 +144,6 @@ impl Surrogate {
             step_us,
             step_only_us,
             step_burn_us,
-            precision,
         }
     }
 }

@@ -21,7 +21,7 @@ pub mod model;
 pub mod training;
 
 pub use config::{OutputMode, SurrogateConfig};
-pub use inference::{BatchScratch, LstmMemory, Precision, StepRequest, StepScratch, SurrogateStep};
+pub use inference::{BatchScratch, LstmMemory, StepRequest, StepScratch, SurrogateStep};
 pub use metrics::{StepTiming, SurrogateMetrics, surrogate_metrics};
 pub use model::{BurnStepper, Surrogate};
 pub use training::{EpochStats, StopReason, TrainReport, train_surrogate};

@@ -15,11 +15,12 @@ use rand::rngs::Xoshiro256PlusPlus;
 
 use crate::backend::inference_device;
 use crate::error::LearnError;
+use crate::kernel::Real;
 use crate::lstm::{CellState, LstmCell, linear, to_vec_f32};
 use crate::saved;
 use crate::surrogate::config::{OutputMode, SurrogateConfig};
 use crate::surrogate::data::{Normalization, WindowBatch, state_dim};
-use crate::surrogate::inference::{ExportedLayer, Precision, StepParts, SurrogateStep};
+use crate::surrogate::inference::{ExportedLayer, StepParts, SurrogateStep};
 
 /// The surrogate's burn module.
 #[derive(Module, Debug)]
@@ -385,9 +386,10 @@ impl Surrogate {
         }
     }
 
-    /// The plain-Rust step with the trained weights, in `precision`.
-    pub fn to_step(&self, precision: Precision) -> SurrogateStep {
-        SurrogateStep::from_parts(&self.parts(), precision)
+    /// The plain-Rust step with the trained weights, its arithmetic in `T` (`f32` for the
+    /// filters, `f64` for finite-difference Jacobians): `to_step::<f32>()`.
+    pub fn to_step<T: Real>(&self) -> SurrogateStep<T> {
+        SurrogateStep::from_parts(&self.parts())
     }
 
     /// A stepper that runs every step through burn (batch 1, host -> tensor -> host), for
