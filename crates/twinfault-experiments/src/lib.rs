@@ -14,6 +14,7 @@ mod error;
 pub mod evaluate;
 mod evaluate_stage;
 pub mod fidelity;
+mod keys;
 pub mod models;
 mod pipeline;
 mod prepare;

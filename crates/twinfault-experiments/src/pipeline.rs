@@ -11,6 +11,7 @@ use crate::cache::{Cache, StageOutcome, stage_key};
 use crate::config::Experiment;
 use crate::error::ExperimentError;
 use crate::evaluate_stage::evaluate_all;
+use crate::keys::{code, real_for_key};
 use crate::prepare::{Prepared, prepare};
 use crate::results::{Metrics, files, write_json};
 use crate::stage::{Progress, RunOptions, RunSummary, Stage, forced};
@@ -33,13 +34,13 @@ pub(crate) fn evaluate_cached(
     let eval_key = stage_key(
         "evaluate",
         &(
+            code::EVALUATE,
             &prepared.keys,
             &c.physics_bank,
             &c.bank,
-            &c.real,
+            real_for_key(exp),
             &c.dataset,
             &c.name,
-            &c.description,
         ),
     );
     let mut stages = prepared.stages.clone();

@@ -13,10 +13,11 @@ use crate::artifacts::{BANK_FILE, BankModels, ClassifierStageMeta, GenerateMeta,
 use crate::cache::{Cache, StageOutcome, stage_key};
 use crate::calibrate_stage::calibrate_all;
 use crate::config::Experiment;
-use crate::datasets::{generate, import_real, real_conditions, real_set_name, split};
+use crate::datasets::{generate, import_real, real_set_name, split};
 use crate::error::ExperimentError;
+use crate::keys::{code, generate_key, import_key, recordings_digest};
 use crate::results::{TrainingSummary, write_json};
-use crate::stage::{Progress, RunOptions, Stage, forced, generate_key};
+use crate::stage::{Progress, RunOptions, Stage, forced};
 
 /// The datasets and models of one experiment after the training stages.
 pub(crate) struct Prepared {
@@ -105,17 +106,9 @@ pub(crate) fn prepare(
     let mut real = Vec::new();
     let mut import_outcome = StageOutcome::Cached;
     if let Some(section) = &c.real {
+        let recordings = recordings_digest(&section.recordings)?;
         for &policy in &section.glitches {
-            let key = stage_key(
-                "import",
-                &(
-                    &c.robot,
-                    &exp.robot.urdf_sha256,
-                    section,
-                    policy,
-                    real_conditions(exp),
-                ),
-            );
+            let key = import_key(exp, policy, &recordings);
             let (dir, outcome) = cache.run(
                 &format!("import-{}", policy.name()),
                 &key,
@@ -150,7 +143,13 @@ pub(crate) fn prepare(
     };
     let sur_key = stage_key(
         "surrogate",
-        &(&gen_key, &surrogate_for_key, &c.dataset.split, m),
+        &(
+            code::SURROGATE,
+            &gen_key,
+            &surrogate_for_key,
+            &c.dataset.split,
+            m,
+        ),
     );
     let (sur_dir, outcome) = cache.run(
         "surrogate",
@@ -185,6 +184,7 @@ pub(crate) fn prepare(
         let cls_key = stage_key(
             "classifier",
             &(
+                code::CLASSIFIER,
                 &gen_key,
                 &classifier_for_key,
                 &c.dataset.split,
@@ -261,6 +261,7 @@ pub(crate) fn prepare(
     let cal_key = stage_key(
         "calibrate",
         &(
+            code::CALIBRATE,
             &sur_key,
             &c.bank,
             &c.physics_bank,

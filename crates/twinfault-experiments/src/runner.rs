@@ -8,9 +8,10 @@ use twinfault_data::complete_parts;
 use crate::cache::Cache;
 use crate::config::Experiment;
 use crate::error::ExperimentError;
+use crate::keys::generate_key;
 use crate::pipeline::run_single;
 use crate::shard::{Shard, ShardSummary};
-use crate::stage::{RunOptions, RunSummary, generate_key};
+use crate::stage::{RunOptions, RunSummary};
 
 /// Runs every stage of `exp` (a single experiment, or each point of its sweep).
 pub fn run(exp: &Experiment, opts: &RunOptions) -> Result<RunSummary, ExperimentError> {

@@ -18,8 +18,9 @@ use crate::artifacts::GenerateMeta;
 use crate::cache::{Cache, StageOutcome};
 use crate::config::Experiment;
 use crate::error::ExperimentError;
+use crate::keys::generate_key;
 use crate::results::write_json;
-use crate::stage::{Progress, RunOptions, Stage, forced, generate_key};
+use crate::stage::{Progress, RunOptions, Stage, forced};
 
 /// Shard `index` of `count`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -6,8 +6,7 @@ use std::path::PathBuf;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use crate::cache::{StageOutcome, stage_key};
-use crate::config::Experiment;
+use crate::cache::StageOutcome;
 use crate::results::Metrics;
 
 /// The stages, in order.
@@ -194,22 +193,6 @@ impl Steps<'_> {
             self.progress.say(msg);
         }
     }
-}
-
-/// The generate stage's key: the robot, the twin, the labels, their count and the seed.
-pub(crate) fn generate_key(exp: &Experiment) -> String {
-    let c = &exp.config;
-    stage_key(
-        "generate",
-        &(
-            &c.robot,
-            &exp.robot.urdf_sha256,
-            &c.twin,
-            &c.dataset.labels,
-            c.dataset.per_label,
-            c.seed,
-        ),
-    )
 }
 
 pub(crate) fn forced(opts: &RunOptions, stage: Stage) -> bool {
