@@ -91,6 +91,34 @@ pub enum ExperimentError {
         /// What to run first.
         hint: String,
     },
+    /// A command's option is out of range (`fit-servo --delays`, `bench-bank --trajectories`).
+    #[error("{option}: {problem}")]
+    Option {
+        /// The option as given (`--delays`, `--trajectories 0`).
+        option: String,
+        /// What is wrong and what is allowed.
+        problem: String,
+    },
+    /// The configuration has no `[real]` section, which the command needs.
+    #[error("{path}: has no [real] section {purpose}")]
+    NoRealSection {
+        /// The configuration file.
+        path: PathBuf,
+        /// What the section was needed for (`naming the recordings`).
+        purpose: &'static str,
+    },
+    /// The command needs the models of a finished `run` of the configuration.
+    #[error("run `twinfault run {config}` first")]
+    NotRun {
+        /// The configuration file.
+        config: PathBuf,
+        /// Why the models did not load.
+        #[source]
+        source: Box<ExperimentError>,
+    },
+    /// A thread pool (the one-core pool the benchmarks time on) did not start.
+    #[error(transparent)]
+    ThreadPool(#[from] rayon::ThreadPoolBuildError),
     /// JSON (de)serialization of results or models failed.
     #[error("{path}: invalid JSON")]
     Json {

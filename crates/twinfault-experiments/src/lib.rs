@@ -26,6 +26,7 @@ pub mod servo_fit;
 pub mod shard;
 pub mod stage;
 pub mod sweep;
+pub mod tools;
 
 pub use twinfault_results::stats;
 

@@ -89,14 +89,7 @@ impl fmt::Display for ShardSummary {
                 writeln!(f, "  {unit}")?;
             }
         }
-        for (name, secs, outcome) in &self.stages {
-            let how = if *outcome == StageOutcome::Cached {
-                " (cached)"
-            } else {
-                ""
-            };
-            writeln!(f, "  {name:<40} {secs:>8.1} s{how}")?;
-        }
+        crate::stage::write_stage_times(f, &self.stages, 40)?;
         write!(
             f,
             "when every shard 0..{} is done: `twinfault collect CONFIG` writes the results",

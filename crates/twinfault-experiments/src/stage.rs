@@ -67,6 +67,20 @@ impl Stage {
     }
 }
 
+/// `--force`'s spelling: one of [`Stage::NAMES`]; the error lists them.
+impl std::str::FromStr for Stage {
+    type Err = String;
+
+    fn from_str(name: &str) -> Result<Stage, String> {
+        Stage::from_name(name).ok_or_else(|| {
+            format!(
+                "unknown stage `{name}`; expected one of {}",
+                Stage::NAMES.join(", ")
+            )
+        })
+    }
+}
+
 /// How to run.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -91,6 +105,24 @@ pub struct RunSummary {
     pub metrics: Metrics,
     /// Per stage: seconds and whether it came from the cache.
     pub stages: Vec<(String, f64, StageOutcome)>,
+}
+
+/// One line per stage, its name padded to `width`: its seconds, and ` (cached)` when it came
+/// from the cache.
+pub(crate) fn write_stage_times(
+    f: &mut std::fmt::Formatter<'_>,
+    stages: &[(String, f64, StageOutcome)],
+    width: usize,
+) -> std::fmt::Result {
+    for (name, secs, outcome) in stages {
+        let how = if *outcome == StageOutcome::Cached {
+            " (cached)"
+        } else {
+            ""
+        };
+        writeln!(f, "  {name:<width$} {secs:>8.1} s{how}")?;
+    }
+    Ok(())
 }
 
 pub(crate) struct Progress {
@@ -197,4 +229,19 @@ impl Steps<'_> {
 
 pub(crate) fn forced(opts: &RunOptions, stage: Stage) -> bool {
     opts.force.iter().any(|&f| f <= stage)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn force_accepts_each_stage_name_and_nothing_else() {
+        for stage in Stage::ALL {
+            assert_eq!(stage.name().parse::<Stage>(), Ok(stage));
+        }
+        let err = "calibrate,evaluate".parse::<Stage>().unwrap_err();
+        assert!(err.contains("unknown stage `calibrate,evaluate`"), "{err}");
+        assert!(err.ends_with(&Stage::NAMES.join(", ")), "{err}");
+    }
 }

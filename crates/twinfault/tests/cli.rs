@@ -42,6 +42,77 @@ fn a_missing_urdf_is_named() {
     assert!(!tmp.path().join("real").exists());
 }
 
+/// An experiment beside its own copy of the URDF, extending the shipped paper.toml: `[robot]`
+/// names the URDF relative to its own folder and another end effector than the default's.
+fn config_beside_its_urdf(dir: &std::path::Path, extra: &str) -> std::path::PathBuf {
+    std::fs::copy(
+        repo().join("robots/armpi_fpv/armpi_fpv.urdf"),
+        dir.join("arm.urdf"),
+    )
+    .unwrap();
+    let config = dir.join("arm.toml");
+    let paper = repo().join("experiments/paper.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "extends = {:?}\n[robot]\nurdf = \"arm.urdf\"\nend_effector = \"grasping_frame\"\n{extra}",
+            paper.display().to_string()
+        ),
+    )
+    .unwrap();
+    config
+}
+
+fn import_armpi_with(
+    config: &std::path::Path,
+    cwd: &std::path::Path,
+    out: &std::path::Path,
+) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_twinfault"))
+        .current_dir(cwd)
+        .arg("import-armpi")
+        .arg(repo().join("robots/armpi_fpv/recordings/2024-10-03"))
+        .arg("--out")
+        .arg(out)
+        .arg("--config")
+        .arg(config)
+        .output()
+        .expect("the binary runs")
+}
+
+#[test]
+fn import_armpi_takes_the_robot_from_the_config_relative_to_the_config() {
+    let (configs, cwd) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let config = config_beside_its_urdf(configs.path(), "");
+    let out = cwd.path().join("real");
+    let run = import_armpi_with(&config, cwd.path(), &out);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["robot"]["end_effector"], "grasping_frame");
+    assert_eq!(
+        manifest["robot"]["joints"].as_array().map(Vec::len),
+        Some(5)
+    );
+}
+
+#[test]
+fn import_armpi_takes_the_recording_layout_from_the_config() {
+    let (configs, cwd) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let layout = "[real.layout]\ncommand_file = \"no_such_commands.csv\"\n";
+    let config = config_beside_its_urdf(configs.path(), layout);
+    let out = cwd.path().join("real");
+    let run = import_armpi_with(&config, cwd.path(), &out);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(stderr.contains("no_such_commands.csv"), "{stderr}");
+    assert!(!out.exists());
+}
+
 #[test]
 fn an_unknown_stage_to_force_lists_the_stages() {
     let out = Command::new(env!("CARGO_BIN_EXE_twinfault"))
