@@ -7,7 +7,9 @@ mod toy_arm;
 
 use common::ServoArm;
 use toy_arm::*;
-use twinfault_filter::{BankConfig, DecisionRule, Event, Mode, ObserverBank, OnlineBank};
+use twinfault_filter::{
+    BankConfig, DecisionRule, Event, Mode, ObserverBank, OnlineBank, OnsetSource,
+};
 
 #[test]
 fn stuck_bank_diagnoses_the_toy_arm() {
@@ -333,5 +335,26 @@ fn end_of_trajectory_criterion_alone() {
         }
         assert_eq!(&online.finish().unwrap(), b);
         assert_eq!(online.events().len(), usize::from(b.detected) * 2);
+    }
+}
+
+#[test]
+fn an_onset_after_an_early_alarm_is_diagnosed_not_a_panic() {
+    // A detector so sensitive that it alarms within the first steps, and stuck observers dated
+    // at the end of the run: the onset lies after the alarm. The isolation replay must start at
+    // the onset (it indexed the residuals from the onset to the alarm, and panicked).
+    let mut cfg = base_config(BankConfig::standard_modes(3), Vec::new());
+    cfg.onset = OnsetSource::EndOfRun;
+    cfg.detection.threshold = Some(1e-9);
+    let mut bank = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
+    for t in fixture().test.iter().take(8) {
+        let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        let alarm = d.detection_step.expect("a threshold of 1e-9 alarms");
+        let onset = d.onset_estimate.expect("dated at the end of the run");
+        assert!(alarm < onset, "alarm {alarm}, onset {onset}");
+        assert!(d.predicted < bank.modes().len());
+        if let Some(k) = d.isolation_step {
+            assert!(k >= onset, "isolated at {k} before the onset {onset}");
+        }
     }
 }

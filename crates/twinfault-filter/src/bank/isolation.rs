@@ -22,12 +22,13 @@ impl IsolationTracker {
         self.result = None;
     }
 
-    /// Sums of `‖y‖²` over `onset..=upto` for every fault observer (NaN for the nominal one).
+    /// Sums of `‖y‖²` over `onset..=upto` for every fault observer (NaN for the nominal one);
+    /// zero when the onset comes after `upto` (an onset dated after an early alarm).
     pub(crate) fn init<Mem>(&mut self, obs: &[Observer<Mem>], onset: usize, upto: usize) {
         self.reset();
         for o in obs {
             self.sums.push(if o.mode.is_fault() {
-                o.sq[onset..=upto].iter().sum()
+                o.sq.get(onset..=upto).map_or(0.0, |sq| sq.iter().sum())
             } else {
                 f64::NAN
             });

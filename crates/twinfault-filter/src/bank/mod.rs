@@ -238,7 +238,9 @@ impl<M: DynamicsModel> ObserverBank<M> {
             let visible = &e.obs[..e.visible];
             e.tracker.init(visible, onset, d.step);
             let iso = e.cfg.raw.isolation.clone();
-            for k in d.step + 1..steps {
+            // An onset after the alarm (dated at the end of the run, or given): the stuck
+            // observers differ from the nominal one only from it on.
+            for k in (d.step + 1).max(onset)..steps {
                 if e.tracker.update(&e.obs[..e.visible], k, &iso).is_some() {
                     break;
                 }
