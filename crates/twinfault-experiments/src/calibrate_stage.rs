@@ -23,18 +23,23 @@ use crate::stage::Steps;
 /// alarm level calibrated on `healthy` (ties: the shorter median delay, then the earlier clip),
 /// after the rest of `cfg` was chosen; returns the bank with that clip and its calibration. The
 /// decision is scored too, and ranks first, since a clip changes it under the threshold rule.
-#[allow(clippy::too_many_arguments)]
-fn select_detector<M, I>(
-    model: &M,
-    input: &I,
-    cfg: &BankConfig,
-    clips: &[f64],
-    calibration: &twinfault_filter::CalibrationConfig,
-    labels: &[u8],
+/// What the detector search runs on: the bank's model and inputs, the false-alarm rate, and
+/// the calibration runs (twin data only).
+struct DetectorSearch<'a, M, I> {
+    model: &'a M,
+    input: &'a I,
+    calibration: &'a twinfault_filter::CalibrationConfig,
+    labels: &'a [u8],
     dt: f64,
     m: usize,
-    healthy: &[&Trajectory],
-    all: &[&Trajectory],
+    healthy: &'a [&'a Trajectory],
+    all: &'a [&'a Trajectory],
+}
+
+fn select_detector<M, I>(
+    search: &DetectorSearch<'_, M, I>,
+    cfg: &BankConfig,
+    clips: &[f64],
     table: &mut Vec<DetectorRow>,
     say: &(dyn Fn(&str) + Sync),
 ) -> Result<(BankConfig, Calibration), ExperimentError>
@@ -42,6 +47,16 @@ where
     M: twinfault_filter::DynamicsModel + Clone + Send + Sync,
     I: crate::evaluate::BankInput + Sync,
 {
+    let &DetectorSearch {
+        model,
+        input,
+        calibration,
+        labels,
+        dt,
+        m,
+        healthy,
+        all,
+    } = search;
     /// (correct, detected, minus the median delay in ms).
     type Score = (usize, usize, i64);
     let names = twinfault_data::label_names(m);
@@ -252,17 +267,20 @@ pub(crate) fn calibrate_all(
         )?;
         let (cfg, cal) = if select_clip {
             let labels: Vec<u8> = exp.conditions.iter().map(|c| c.id(m)).collect();
-            select_detector(
-                &model,
-                &input,
-                &cfg,
-                &section.llr_clip_grid,
-                &section.calibration,
-                &labels,
-                c.twin.dt,
+            let search = DetectorSearch {
+                model: &model,
+                input: &input,
+                calibration: &section.calibration,
+                labels: &labels,
+                dt: c.twin.dt,
                 m,
                 healthy,
                 all,
+            };
+            select_detector(
+                &search,
+                &cfg,
+                &section.llr_clip_grid,
                 &mut detector_selection,
                 say,
             )?

@@ -16,15 +16,23 @@ use crate::prepare::{Prepared, prepare};
 use crate::results::{Metrics, files, write_json};
 use crate::stage::{Progress, RunOptions, RunSummary, Stage, forced};
 
-/// Every stage of one experiment through `cache`, and its models saved in `runs/NAME/models`:
-/// the stages' times and outcomes, the evaluate stage's folder (the results as they are
-/// written) and the models folder.
-#[allow(clippy::type_complexity)]
+/// What [`evaluate_cached`] leaves: where the results and the models are, and how each stage
+/// went.
+pub(crate) struct Evaluated {
+    /// Per stage: its name, seconds, and whether it ran or came from the cache.
+    pub(crate) stages: Vec<(String, f64, StageOutcome)>,
+    /// The evaluate stage's folder (the results as they are written).
+    pub(crate) eval_dir: PathBuf,
+    /// `runs/NAME/models`.
+    pub(crate) models: PathBuf,
+}
+
+/// Every stage of one experiment through `cache`, and its models saved in `runs/NAME/models`.
 pub(crate) fn evaluate_cached(
     exp: &Experiment,
     opts: &RunOptions,
     cache: &Cache,
-) -> Result<(Vec<(String, f64, StageOutcome)>, PathBuf, PathBuf), ExperimentError> {
+) -> Result<Evaluated, ExperimentError> {
     let p = Progress { quiet: opts.quiet };
     let prepared = prepare(exp, opts, cache)?;
     let c = &exp.config;
@@ -57,7 +65,11 @@ pub(crate) fn evaluate_cached(
     let seconds = t0.elapsed().as_secs_f64();
     p.stage("evaluate", seconds, &outcome);
     stages.push(("evaluate".into(), seconds, outcome));
-    Ok((stages, eval_dir, models))
+    Ok(Evaluated {
+        stages,
+        eval_dir,
+        models,
+    })
 }
 
 pub(crate) fn run_single(
@@ -66,7 +78,11 @@ pub(crate) fn run_single(
     cache: &Cache,
 ) -> Result<RunSummary, ExperimentError> {
     let start = Instant::now();
-    let (stages, eval_dir, models) = evaluate_cached(exp, opts, cache)?;
+    let Evaluated {
+        stages,
+        eval_dir,
+        models,
+    } = evaluate_cached(exp, opts, cache)?;
     // results/NAME is a copy of the evaluate stage's output, replaced in one rename.
     let results = opts.results_dir.join(&exp.config.name);
     let staged = StagedDir::new(&results)?;

@@ -13,7 +13,7 @@ use crate::cache::{Cache, StageOutcome};
 use crate::config::{Experiment, SweepSection};
 use crate::error::ExperimentError;
 use crate::evaluate_stage::Output;
-use crate::pipeline::evaluate_cached;
+use crate::pipeline::{Evaluated, evaluate_cached};
 use crate::results::{Metrics, SweepPoint, Traces, TwinSummary};
 use crate::shard::{Shard, ShardSummary};
 use crate::stage::{RunOptions, RunSummary};
@@ -95,7 +95,7 @@ pub fn run_sweep_shard(
         if !shard.owns(i) {
             continue;
         }
-        let (stages, _, _) = evaluate_cached(&point.exp, opts, &cache)?;
+        let stages = evaluate_cached(&point.exp, opts, &cache)?.stages;
         summary.stages.extend(
             stages
                 .into_iter()
@@ -130,19 +130,22 @@ pub fn run_sweep(
     let mut last = None;
     for (i, point) in points(exp, sweep).into_iter().enumerate() {
         let tag = &point.tag;
-        let (point_stages, eval_dir, _) =
-            evaluate_cached(&point.exp, opts, &cache).map_err(|e| match e {
-                ExperimentError::NotComputed { what, dir, .. } => ExperimentError::NotComputed {
-                    what: format!("sweep point {i} ({tag}): stage {what}"),
-                    dir,
-                    hint: format!(
-                        "run `twinfault run {} --shard i/n` for every i < n first (point {i} \
+        let Evaluated {
+            stages: point_stages,
+            eval_dir,
+            ..
+        } = evaluate_cached(&point.exp, opts, &cache).map_err(|e| match e {
+            ExperimentError::NotComputed { what, dir, .. } => ExperimentError::NotComputed {
+                what: format!("sweep point {i} ({tag}): stage {what}"),
+                dir,
+                hint: format!(
+                    "run `twinfault run {} --shard i/n` for every i < n first (point {i} \
                          belongs to shard {i} mod n)",
-                        exp.path.display()
-                    ),
-                },
-                other => other,
-            })?;
+                    exp.path.display()
+                ),
+            },
+            other => other,
+        })?;
         let output = Output::read(&eval_dir)?;
         for (set, m) in output.metrics.test_sets {
             for (method, mm) in &m.methods {
