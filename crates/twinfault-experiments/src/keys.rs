@@ -73,9 +73,8 @@ pub(crate) fn import_key(exp: &Experiment, policy: GlitchPolicy, recordings: &st
     )
 }
 
-/// A hash of every file under `dir`: their paths relative to it and their bytes, in sorted
-/// order.
-pub(crate) fn recordings_digest(dir: &Path) -> Result<String, ExperimentError> {
+/// Every file under `dir` (recursively), sorted.
+fn files_under(dir: &Path) -> Result<Vec<PathBuf>, ExperimentError> {
     let mut files = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
@@ -93,6 +92,13 @@ pub(crate) fn recordings_digest(dir: &Path) -> Result<String, ExperimentError> {
         }
     }
     files.sort();
+    Ok(files)
+}
+
+/// A hash of every file under `dir`: their paths relative to it and their bytes, in sorted
+/// order.
+pub(crate) fn recordings_digest(dir: &Path) -> Result<String, ExperimentError> {
+    let files = files_under(dir)?;
     let mut h = Sha256::new();
     for f in &files {
         let rel = f.strip_prefix(dir).unwrap_or(f);
@@ -176,19 +182,7 @@ mod tests {
         );
         // A changed byte in one recording changes the import key, not the generate key.
         let real = there.config.real.as_ref().unwrap().recordings.clone();
-        let mut files = Vec::new();
-        let mut stack = vec![real.clone()];
-        while let Some(d) = stack.pop() {
-            for e in std::fs::read_dir(&d).unwrap() {
-                let p = e.unwrap().path();
-                if p.is_dir() {
-                    stack.push(p)
-                } else {
-                    files.push(p)
-                }
-            }
-        }
-        files.sort();
+        let files = files_under(&real).unwrap();
         let mut bytes = std::fs::read(&files[0]).unwrap();
         bytes.push(b'\n');
         std::fs::write(&files[0], bytes).unwrap();

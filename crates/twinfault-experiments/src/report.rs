@@ -8,6 +8,7 @@ use twinfault_filter::DecisionRule;
 
 use crate::config::Experiment;
 use crate::results::{Metrics, SweepPoint, Traces};
+use crate::selection::serialized_name;
 use crate::stats::mean_and_sd;
 
 /// Published numbers on the paper's robot, for the comparison column.
@@ -254,14 +255,6 @@ fn seconds(v: Option<f64>) -> String {
     v.map_or("–".into(), |v| format!("{v:.2} s"))
 }
 
-/// The name a value serializes to (an enum's TOML/JSON spelling).
-fn name_of(v: &impl serde::Serialize) -> String {
-    serde_json::to_value(v)
-        .ok()
-        .and_then(|v| v.as_str().map(str::to_string))
-        .unwrap_or_default()
-}
-
 /// Per bank: detections, false alarms, onset error and delay, and both decision protocols.
 fn detection_table(s: &mut String, m: &crate::results::TestSetMetrics) {
     let rows: Vec<_> = m
@@ -289,7 +282,7 @@ fn detection_table(s: &mut String, m: &crate::results::TestSetMetrics) {
                 match p.kept {
                     DecisionRule::Threshold => "detect-then-isolate".to_string(),
                     DecisionRule::ArgminAll => "lowest score".to_string(),
-                    other => name_of(&other),
+                    other => serialized_name(&other),
                 },
             ),
             None => ("–".into(), "–".into(), "–".into(), String::new()),
@@ -350,7 +343,7 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
         let drift = kept
             .change_point_drift
             .map_or("–".to_string(), |d| d.to_string());
-        let onset = kept.onset.map_or("–".to_string(), |o| name_of(&o));
+        let onset = kept.onset.map_or("–".to_string(), |o| serialized_name(&o));
         let _ = writeln!(
             s,
             "| {bank} | {} | {clip} | {within} | {best:.4} | {} | {} | {} | {drift} | {onset} | {} | {:.4} ± {:.4} | {}/{} | {}/{} |",
@@ -358,7 +351,7 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
             kept.q_scale,
             kept.q_xyz_scale,
             kept.trim_fraction,
-            name_of(&kept.protocol),
+            serialized_name(&kept.protocol),
             kept.criterion,
             kept.criterion_se,
             kept.correct,

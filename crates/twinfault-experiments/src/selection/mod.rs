@@ -133,9 +133,9 @@ pub fn statistic_of(s: &NominalStatistics, statistic: DetectionStatistic) -> Opt
     }
 }
 
-/// The TOML name of an onset source.
-fn onset_name(o: OnsetSource) -> String {
-    serde_json::to_value(o)
+/// The name a value serializes to: an enum's TOML/JSON spelling (empty for anything else).
+pub(crate) fn serialized_name(v: &impl serde::Serialize) -> String {
+    serde_json::to_value(v)
         .ok()
         .and_then(|v| v.as_str().map(str::to_string))
         .unwrap_or_default()
@@ -198,9 +198,9 @@ where
         let drift = point
             .change_point_drift
             .map_or(String::new(), |d| format!(", change-point drift {d}"));
-        let onset = point
-            .onset
-            .map_or(String::new(), |o| format!(", onset {}", onset_name(o)));
+        let onset = point.onset.map_or(String::new(), |o| {
+            format!(", onset {}", serialized_name(&o))
+        });
         progress(&format!(
             "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset})",
             g + 1,

@@ -15,14 +15,11 @@ use std::path::{Path, PathBuf};
 use crate::config::Experiment;
 use crate::error::ExperimentError;
 
-/// A file shipped in the repository (`robots/...`, `experiments/...`): under the working
-/// directory when run from the repository, else in the source tree the binary was built from (so
-/// the tools work from anywhere on the machine that built them). When neither exists, the
-/// relative path, which the error then names as a user would expect it.
+/// A file shipped in the repository (`robots/...`, `experiments/...`): in the source tree the
+/// binary was built from, so that the tools find it from any working directory; only when that
+/// tree is gone (a binary copied elsewhere), the relative path, which the error then names as a
+/// user would expect it.
 pub fn shipped(relative: &Path) -> PathBuf {
-    if relative.exists() {
-        return relative.to_path_buf();
-    }
     let built_from = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../..")
         .join(relative);

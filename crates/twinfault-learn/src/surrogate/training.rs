@@ -330,3 +330,22 @@ fn evaluate(
     }
     (s1 / count, sr / count)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::StopReason;
+
+    #[test]
+    fn stop_reason_names_are_their_serialized_names() {
+        for r in [
+            StopReason::Epochs,
+            StopReason::EarlyStopping,
+            StopReason::TimeLimit,
+        ] {
+            assert_eq!(
+                serde_json::to_string(&r).unwrap(),
+                format!("\"{}\"", r.name())
+            );
+        }
+    }
+}
