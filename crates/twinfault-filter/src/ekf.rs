@@ -507,6 +507,14 @@ impl<Mem: Clone> EkfCore<Mem> {
     pub fn covariance(&self) -> &DMatrix<f64> {
         &self.cov
     }
+    /// Starts state component `i` afresh: `x̂[i] = value`, `P[i][i] = variance` and no
+    /// covariance with the other components (a new, independent unknown).
+    pub(crate) fn restart_component(&mut self, i: usize, value: f64, variance: f64) {
+        self.x[i] = value;
+        self.cov.row_mut(i).fill(0.0);
+        self.cov.column_mut(i).fill(0.0);
+        self.cov[(i, i)] = variance;
+    }
     /// The model memory along this filter's estimated trajectory.
     pub fn memory(&self) -> &Mem {
         &self.memory

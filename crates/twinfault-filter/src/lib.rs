@@ -96,7 +96,7 @@ mod profile;
 
 pub use bank::{
     AugmentedConfig, BankConfig, DecisionRule, Diagnosis, IsolationConfig, NominalStatistics,
-    ObserverBank, OnsetSource, ScoreConfig, Trace, ValidatedBankConfig,
+    ObserverBank, OffsetRestart, OnsetSource, ScoreConfig, Trace, ValidatedBankConfig,
 };
 pub use calibrate::{
     Calibration, CalibrationConfig, calibrate, empirical_quantile, threshold_for_false_alarm_rate,

@@ -7,7 +7,8 @@ mod common;
 use common::{ServoArm, randn, rng};
 use rand::RngExt;
 use twinfault_filter::{
-    BankConfig, Covariance, DecisionRule, EkfConfig, JacobianConfig, Mode, ObserverBank,
+    AugmentedConfig, BankConfig, Covariance, DecisionRule, EkfConfig, JacobianConfig, Mode,
+    ObserverBank, OffsetRestart,
 };
 
 const STEPS: usize = 300;
@@ -88,4 +89,99 @@ fn offset_observer_names_the_joint_with_a_steady_state_error() {
         }
     }
     assert!(correct >= total * 95 / 100, "{correct}/{total}");
+}
+
+/// Five movements of 100 steps (a 30-step ramp to a random target, then a plateau); with a fault,
+/// joint `j` receives a fresh offset `±U(0.05, 0.2)` with every movement, as a servo with a
+/// steady-state error does.
+fn simulate_movements(
+    seed: u64,
+    faulty: Option<usize>,
+) -> (Vec<f64>, Vec<[f64; 3]>, Vec<[f64; 2]>) {
+    let mut g = rng(1000 + seed);
+    let arm = ServoArm::new(true);
+    let mut q: [f64; 3] = std::array::from_fn(|_| g.random_range(-0.3..0.3));
+    let x0 = q.to_vec();
+    let mut start = q;
+    let (mut us, mut zs) = (Vec::new(), Vec::new());
+    for _ in 0..5 {
+        let target: [f64; 3] = std::array::from_fn(|_| g.random_range(-0.6..0.6));
+        let magnitude: f64 = g.random_range(0.05..0.2);
+        let offset = if g.random_bool(0.5) {
+            magnitude
+        } else {
+            -magnitude
+        };
+        for k in 0..100 {
+            let a = ((k + 1) as f64 / 30.0).min(1.0);
+            let u: [f64; 3] = std::array::from_fn(|j| start[j] + a * (target[j] - start[j]));
+            for j in 0..3 {
+                let received = u[j] + if faulty == Some(j) { offset } else { 0.0 };
+                q[j] += arm.a * (received - q[j]);
+            }
+            let p = arm.end_point(&q);
+            zs.push([
+                p[0] + SIGMA_V * randn(&mut g),
+                p[1] + SIGMA_V * randn(&mut g),
+            ]);
+            us.push(u);
+        }
+        start = target;
+    }
+    (x0, us, zs)
+}
+
+/// With `offset_restart = "movement"` the offset observer starts its offset afresh with every
+/// movement, so an offset redrawn at each command (random sign) is tracked: the faulty joint's
+/// observer's residual RMSE falls well below the nominal one's — by a factor e^0.3 more than
+/// with the random-walk offset (measured: ln ratio 2.80 against 2.36) — and the argmin names
+/// the joint (and healthy arms as healthy) at least as often.
+#[test]
+fn an_offset_redrawn_with_every_movement_is_followed_by_a_restarting_observer() {
+    let mut modes = vec![Mode::Nominal];
+    modes.extend((0..3).map(|input| Mode::OffsetAugmented { input }));
+    let config = |restart: OffsetRestart| BankConfig {
+        ekf: EkfConfig {
+            process_noise: Covariance::Isotropic(1e-8),
+            measurement_noise: Covariance::Isotropic(SIGMA_V * SIGMA_V),
+            initial_covariance: Covariance::Isotropic(1e-4),
+            jacobian: JacobianConfig::default(),
+        },
+        modes: modes.clone(),
+        augmented: AugmentedConfig {
+            offset_initial_variance: 0.015,
+            offset_restart: restart,
+            ..AugmentedConfig::default()
+        },
+        decision: DecisionRule::ArgminAll,
+        ..BankConfig::default()
+    };
+    let mut results = Vec::new();
+    for restart in [OffsetRestart::Never, OffsetRestart::Movement] {
+        let mut bank = ObserverBank::new(ServoArm::new(true), &config(restart)).unwrap();
+        let (mut correct, mut gain) = (0, 0.0);
+        for seed in 0..10u64 {
+            for fault in [None, Some(0), Some(1), Some(2)] {
+                let (x0, u, z) = simulate_movements(seed, fault);
+                let d = bank.diagnose(&x0, &u, &z).unwrap();
+                let expected = fault.map_or(Mode::Nominal, |input| Mode::OffsetAugmented { input });
+                correct += usize::from(d.predicted_mode() == Some(expected));
+                if let Some(j) = fault {
+                    gain += (d.rmse[0] / d.rmse[j + 1]).ln();
+                }
+            }
+        }
+        results.push((correct, gain / 30.0));
+    }
+    let [(never_correct, never_gain), (restart_correct, restart_gain)] = results[..] else {
+        unreachable!()
+    };
+    assert!(
+        restart_gain > never_gain + 0.3,
+        "mean ln(RMSE nominal / RMSE faulty joint's observer): restart {restart_gain:.3}, never {never_gain:.3}"
+    );
+    assert!(
+        restart_correct >= never_correct && restart_correct >= 36,
+        "correct of 40: restart {restart_correct}, never {never_correct}"
+    );
 }

@@ -83,6 +83,31 @@ pub struct AugmentedConfig {
     pub offset_random_walk_variance: f64,
     /// Initial variance of the offset (it starts at 0) (default: `1e-2`).
     pub offset_initial_variance: f64,
+    /// When the offset observers start their offset afresh (default: `"never"`).
+    #[serde(skip_serializing_if = "OffsetRestart::is_never")]
+    pub offset_restart: OffsetRestart,
+}
+
+/// When a [`Mode::OffsetAugmented`] observer starts its offset `θ` afresh.
+///
+/// In TOML: `"never"` or `"movement"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OffsetRestart {
+    /// `θ` follows its random walk through the whole trajectory.
+    #[default]
+    Never,
+    /// At the first step of every movement — a step whose command differs from the previous
+    /// one after a step at rest — `θ` restarts at 0 with `offset_initial_variance` and no
+    /// correlation with the other states: an offset that is redrawn with every command (a
+    /// servo's steady-state error), constant within a movement apart from its random walk.
+    Movement,
+}
+
+impl OffsetRestart {
+    fn is_never(&self) -> bool {
+        *self == OffsetRestart::Never
+    }
 }
 
 impl Default for AugmentedConfig {
@@ -92,6 +117,7 @@ impl Default for AugmentedConfig {
             initial_variance: 1e-2,
             offset_random_walk_variance: 1e-5,
             offset_initial_variance: 1e-2,
+            offset_restart: OffsetRestart::Never,
         }
     }
 }

@@ -33,7 +33,8 @@ mod isolation;
 mod score;
 
 pub use config::{
-    AugmentedConfig, BankConfig, DecisionRule, IsolationConfig, OnsetSource, ValidatedBankConfig,
+    AugmentedConfig, BankConfig, DecisionRule, IsolationConfig, OffsetRestart, OnsetSource,
+    ValidatedBankConfig,
 };
 pub use diagnosis::{Diagnosis, NominalStatistics, Trace};
 pub(crate) use engine::{Engine, check_sample};

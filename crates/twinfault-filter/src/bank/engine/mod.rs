@@ -59,6 +59,10 @@ pub(crate) struct Engine<M: DynamicsModel> {
     /// Per observer in `from_start`, its likelihood-ratio CUSUM after each step (traces only).
     cusum_trace: Vec<Vec<f64>>,
     pub(crate) steps: usize,
+    /// Whether the command changed at the previous step, and whether a movement starts at this
+    /// one (see [`OffsetRestart::Movement`](crate::OffsetRestart::Movement)).
+    moving: bool,
+    pub(super) movement_start: bool,
     /// The reported observers `obs[..visible]` (those of the configured modes); the rest are
     /// onset observers.
     pub(crate) visible: usize,
@@ -193,6 +197,8 @@ impl<M: DynamicsModel> Engine<M> {
             from_start,
             window_trace: Vec::new(),
             steps: 0,
+            moving: false,
+            movement_start: false,
             slots: (0..all_modes.len()).map(|_| Slot::new(n, m)).collect(),
             visible: modes,
             stuck_onset: None,
@@ -243,6 +249,8 @@ impl<M: DynamicsModel> Engine<M> {
         self.window_trace.clear();
         self.cusum_trace.iter_mut().for_each(Vec::clear);
         self.steps = 0;
+        self.moving = false;
+        self.movement_start = false;
         Ok(())
     }
 
@@ -256,6 +264,9 @@ impl<M: DynamicsModel> Engine<M> {
         with_stuck: bool,
     ) -> Option<Detection> {
         let k = self.steps;
+        let moving = u != u_prev;
+        self.movement_start = moving && !self.moving;
+        self.moving = moving;
         let include = |mode: &Mode| with_stuck || !matches!(mode, Mode::Stuck { .. });
         self.batch_step(k, u, u_prev, include);
         for i in 0..self.obs.len() {

@@ -3,6 +3,7 @@
 //! model call, whose results are bit-for-bit those of stepping the observers one at a time.
 
 use super::{Engine, Observer};
+use crate::OffsetRestart;
 use crate::batch::{Recorder, Replay, run_batch};
 use crate::model::DynamicsModel;
 use crate::modes::{Adapter, HoldValue, Mode};
@@ -40,11 +41,20 @@ impl<M: DynamicsModel> Engine<M> {
                     offset: false,
                 }
             }
-            // θ starts at 0 (the state vector is zeroed past the model's state).
-            Mode::OffsetAugmented { input } => Adapter::Augmented {
-                input,
-                offset: true,
-            },
+            // θ starts at 0 (the state vector is zeroed past the model's state), and again at
+            // each movement when so configured (idempotent: this runs twice for one step).
+            Mode::OffsetAugmented { input } => {
+                let augmented = &self.cfg.raw.augmented;
+                if self.movement_start && augmented.offset_restart == OffsetRestart::Movement {
+                    let n = self.x0.len();
+                    o.core
+                        .restart_component(n, 0.0, augmented.offset_initial_variance);
+                }
+                Adapter::Augmented {
+                    input,
+                    offset: true,
+                }
+            }
         }
     }
 
