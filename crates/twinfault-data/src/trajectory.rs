@@ -144,6 +144,17 @@ impl Trajectory {
             .collect()
     }
 
+    /// The steps where a movement starts: the commands of the first `joints` joints differ from
+    /// the previous step's after a step at rest (the rule of the bank's
+    /// `augmented.offset_restart = "movement"`; step 0 counts as at rest).
+    pub fn movement_starts(&self, joints: usize) -> Vec<usize> {
+        let joints = joints.min(self.n_joints);
+        let moving = |k: usize| self.cmd_at(k)[..joints] != self.cmd_at(k - 1)[..joints];
+        (1..self.steps())
+            .filter(|&k| moving(k) && (k == 1 || !moving(k - 1)))
+            .collect()
+    }
+
     /// The first non-finite reading, as "non-finite value NaN in `x` at step 12 (t = 0.12 s)",
     /// scanning time, then each step's commands, positions and end-effector position.
     fn first_non_finite(&self) -> Option<String> {
@@ -332,5 +343,30 @@ mod tests {
         }
         assert_eq!(Condition::from_id(9, 4), None);
         assert_eq!(Condition::from_name("motor_0_stuck"), None);
+    }
+
+    /// Two joints, 12 steps: a ramp of joint 0 at steps 1-3, rest, a ramp of both at 7-8 (one
+    /// movement, however many joints move), rest; joint 1 alone moving at step 11 is a start for
+    /// both joints but not for joint 0 alone.
+    #[test]
+    fn movements_start_after_rest() {
+        let c0 = [0.0, 0.1, 0.2, 0.3, 0.3, 0.3, 0.3, 0.4, 0.5, 0.5, 0.5, 0.5];
+        let c1 = [
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.1, -0.2, -0.2, -0.2, -0.3,
+        ];
+        let tr = Trajectory {
+            id: 0,
+            label: 0,
+            fault_motor: None,
+            fault_onset_s: None,
+            seed: 0,
+            n_joints: 2,
+            t: (0..12).map(|k| k as f64 * 0.01).collect(),
+            cmd: c0.iter().zip(&c1).flat_map(|(a, b)| [*a, *b]).collect(),
+            pos: vec![0.0; 24],
+            xyz: vec![[0.0; 3]; 12],
+        };
+        assert_eq!(tr.movement_starts(2), [1, 7, 11]);
+        assert_eq!(tr.movement_starts(1), [1, 7]);
     }
 }

@@ -180,6 +180,39 @@ impl RobotModel {
         (pose * self.end_effector_offset).translation.vector
     }
 
+    /// The torque (N·m) that gravity exerts about each actuated joint's axis in the pose `q`
+    /// (rad), the arm at rest: `τ_j = a_j · Σ_{b ≥ j} (c_b − o_j) × m_b g`, with `a_j` and `o_j`
+    /// joint `j`'s axis and origin and `c_b` the centre of mass of every body it carries, all
+    /// in the root frame; `gravity` is the acceleration vector in the root frame (m/s²).
+    /// A servo of stiffness `k` holding the pose ends `τ_j / k` past its set-point, positive in
+    /// the sense of the joint's axis.
+    ///
+    /// # Panics
+    /// If `q.len() != self.dof()`.
+    pub fn gravity_torques(&self, q: &[f64], gravity: &Vector3<f64>) -> Vec<f64> {
+        let poses = self.body_poses(q);
+        let weights: Vec<(Vector3<f64>, Vector3<f64>)> = (1..poses.len())
+            .map(|b| {
+                let body = self.body(b);
+                (
+                    (poses[b] * nalgebra::Point3::from(body.com)).coords,
+                    body.mass * gravity,
+                )
+            })
+            .collect();
+        (0..self.dof())
+            .map(|j| {
+                let frame = &poses[j + 1];
+                let axis = frame.rotation * self.joints[j].axis.into_inner();
+                let origin = frame.translation.vector;
+                weights[j..]
+                    .iter()
+                    .map(|(c, w)| axis.dot(&(c - origin).cross(w)))
+                    .sum()
+            })
+            .collect()
+    }
+
     /// Body `index`: 0 is the root, `i` is the body moved by `joints[i - 1]`.
     pub fn body(&self, index: usize) -> &Body {
         if index == 0 {

@@ -105,3 +105,45 @@ fn fewer_actuated_joints_lock_the_others() {
     let reduced = robot.end_effector(&[0.2, 0.7]);
     assert!((full - reduced).norm() < 1e-12);
 }
+
+/// Gravity's torque about each joint is the derivative of the potential energy: τ_j = −∂V/∂q_j
+/// with V = −Σ m_b g·c_b, checked by central differences of the bodies' centres of mass in a
+/// bent pose; at the upright zero pose the pitch joints carry little torque compared with the
+/// arm stretched out horizontally.
+#[test]
+fn gravity_torques_are_the_gradient_of_the_potential_energy() {
+    let robot = armpi();
+    let g = nalgebra::Vector3::new(0.0, 0.0, -9.81);
+    let potential = |q: &[f64]| -> f64 {
+        let poses = robot.body_poses(q);
+        (1..poses.len())
+            .map(|b| {
+                let body = robot.body(b);
+                let c = poses[b] * nalgebra::Point3::from(body.com);
+                -body.mass * g.dot(&c.coords)
+            })
+            .sum()
+    };
+    let q = [0.4, -0.7, 0.9, 0.5, 0.2];
+    let tau = robot.gravity_torques(&q, &g);
+    for j in 0..5 {
+        let h = 1e-6;
+        let (mut up, mut down) = (q, q);
+        up[j] += h;
+        down[j] -= h;
+        let numeric = -(potential(&up) - potential(&down)) / (2.0 * h);
+        assert!(
+            (tau[j] - numeric).abs() < 1e-7,
+            "joint {j}: {} vs {numeric}",
+            tau[j]
+        );
+    }
+    // The base yaw (a vertical axis) carries no gravity torque.
+    assert!(tau[0].abs() < 1e-12, "{tau:?}");
+    let flat = robot.gravity_torques(&[0.0, 1.5, 0.0, 0.0, 0.0], &g);
+    let upright = robot.gravity_torques(&[0.0; 5], &g);
+    assert!(
+        flat[1].abs() > 10.0 * upright[1].abs().max(1e-4),
+        "{flat:?} {upright:?}"
+    );
+}
