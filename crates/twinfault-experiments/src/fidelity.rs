@@ -1,20 +1,29 @@
 //! Twin fidelity: the commands of the healthy real runs replayed in the twin (nominal physics, no
-//! noise), compared with what the robot measured. A measurement of the sim-to-real gap — nothing
-//! is fitted to it.
+//! noise), compared with what the robot measured; the servos' sag against gravity at the ends of
+//! moves; and, where the real runs have steady-state errors, the faulty motor's end-of-move
+//! error against the twin's fault replayed on the same commands. A measurement of the
+//! sim-to-real gap — nothing is fitted to it.
 
-use twinfault_data::{Condition, Dataset};
-use twinfault_twin::replay;
+use nalgebra::Vector3;
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use twinfault_data::{Condition, Dataset, Trajectory};
+use twinfault_robot::ServoEncoding;
+use twinfault_twin::{TwinConfig, replay};
 
 use crate::config::Experiment;
-pub use twinfault_results::{Fidelity, FidelityRow, FidelityTrace};
+use crate::results::stats::{median, quantile};
+pub use twinfault_results::{Fidelity, FidelityRow, FidelityTrace, PlateauRow, SagPoint, SagRow};
+
+/// A move's end counts when the commands have rested this long before it (s): the servo has
+/// settled.
+const SETTLED_S: f64 = 0.3;
 
 /// Replays every healthy run of `real` in the twin and measures the gap.
 pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
     let m = exp.diagnosed();
     let n = exp.robot.dof();
-    let mut twin = exp.config.twin.clone();
-    twin.noise.xyz_std = 0.0;
-    twin.noise.quantize = false;
+    let twin = replay_config(&exp.config.twin);
     let healthy: Vec<_> = real
         .trajectories
         .iter()
@@ -25,6 +34,7 @@ pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
     let mut xyz_sse = 0.0;
     let mut count = 0usize;
     let mut example = FidelityTrace::default();
+    let mut sag_points = Vec::new();
     for (r, tr) in healthy.iter().enumerate() {
         let pos = replay(&exp.robot, &twin, &tr.cmd, tr.pos_at(0));
         let steps = tr.steps();
@@ -54,6 +64,20 @@ pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
                 .collect(),
             xyz_rmse_mm: (xs / steps as f64).sqrt() * 1e3,
         });
+        let gravity = Vector3::new(0.0, 0.0, -exp.config.twin.gravity);
+        for k in settled_move_ends(tr, m, exp.config.twin.dt) {
+            let tau = exp.robot.gravity_torques(tr.cmd_at(k), &gravity);
+            for j in 0..m {
+                let cmd = tr.cmd_at(k)[j];
+                sag_points.push(SagPoint {
+                    trajectory: tr.id,
+                    motor: j + 1,
+                    gravity_torque_nm: tau[j],
+                    real_error_deg: (tr.pos_at(k)[j] - cmd).to_degrees(),
+                    twin_error_deg: (pos[k * n + j] - cmd).to_degrees(),
+                });
+            }
+        }
         if r == 0 {
             let col = |v: &[f64], j: usize| (0..steps).map(|k| v[k * n + j]).collect::<Vec<f64>>();
             example = FidelityTrace {
@@ -68,6 +92,12 @@ pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
         }
     }
     let denom = count.max(1) as f64;
+    let sag = (1..=m)
+        .filter_map(|motor| sag_row(motor, &sag_points))
+        .collect();
+    let steady_state_error = (1..=m)
+        .filter_map(|motor| plateau_row(exp, real, motor, &sag_points))
+        .collect();
     Fidelity {
         runs,
         joint_rmse_deg: joint_sse
@@ -76,5 +106,153 @@ pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
             .collect(),
         xyz_rmse_mm: (xyz_sse / denom).sqrt() * 1e3,
         example,
+        sag,
+        sag_points,
+        steady_state_error,
     }
+}
+
+/// The twin as a replay sees it: nominal physics, no sensor noise, no quantization.
+fn replay_config(twin: &TwinConfig) -> TwinConfig {
+    let mut twin = twin.clone();
+    twin.noise.xyz_std = 0.0;
+    twin.noise.quantize = false;
+    twin
+}
+
+/// The last step of every movement of `tr` (before the next one starts, or the run's end) whose
+/// commands of the first `joints` joints have rested for at least [`SETTLED_S`] by then.
+fn settled_move_ends(tr: &Trajectory, joints: usize, dt: f64) -> Vec<usize> {
+    let steps = tr.steps();
+    if steps < 2 {
+        return Vec::new();
+    }
+    let settle = (SETTLED_S / dt).round() as usize;
+    let starts = tr.movement_starts(joints);
+    let ends = starts
+        .iter()
+        .skip(1)
+        .map(|&s| s - 1)
+        .chain(std::iter::once(steps - 1));
+    ends.filter(|&end| {
+        // The commands at `end` have been the same since `end - settle`.
+        end >= settle
+            && (end - settle..end).all(|k| tr.cmd_at(k)[..joints] == tr.cmd_at(end)[..joints])
+    })
+    .collect()
+}
+
+/// The least-squares slope through the origin of `y` on `x`, and the RMS of `y` about it.
+fn line_through_origin(x: &[f64], y: &[f64]) -> (f64, f64) {
+    let sxx: f64 = x.iter().map(|v| v * v).sum();
+    let slope = if sxx > 0.0 {
+        x.iter().zip(y).map(|(a, b)| a * b).sum::<f64>() / sxx
+    } else {
+        0.0
+    };
+    let residual = rms(x.iter().zip(y).map(|(a, b)| b - slope * a));
+    (slope, residual)
+}
+
+fn rms(v: impl Iterator<Item = f64>) -> f64 {
+    let (sum, count) = v.fold((0.0, 0usize), |(s, c), x| (s + x * x, c + 1));
+    if count == 0 {
+        f64::NAN
+    } else {
+        (sum / count as f64).sqrt()
+    }
+}
+
+fn median_abs(v: &[f64]) -> f64 {
+    let abs: Vec<f64> = v.iter().map(|x| x.abs()).collect();
+    median(&abs).unwrap_or(f64::NAN)
+}
+
+fn sag_row(motor: usize, points: &[SagPoint]) -> Option<SagRow> {
+    let p: Vec<&SagPoint> = points.iter().filter(|p| p.motor == motor).collect();
+    if p.is_empty() {
+        return None;
+    }
+    let tau: Vec<f64> = p.iter().map(|p| p.gravity_torque_nm).collect();
+    let real: Vec<f64> = p.iter().map(|p| p.real_error_deg).collect();
+    let twin: Vec<f64> = p.iter().map(|p| p.twin_error_deg).collect();
+    let (real_slope, real_residual) = line_through_origin(&tau, &real);
+    let (twin_slope, twin_residual) = line_through_origin(&tau, &twin);
+    let lo = tau.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = tau.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    Some(SagRow {
+        motor,
+        moves: p.len(),
+        gravity_torque_nm: [lo, hi],
+        real_deg_per_nm: real_slope,
+        twin_deg_per_nm: twin_slope,
+        real_median_abs_deg: median_abs(&real),
+        twin_median_abs_deg: median_abs(&twin),
+        real_rms_deg: rms(real.iter().copied()),
+        twin_rms_deg: rms(twin.iter().copied()),
+        real_residual_rms_deg: real_residual,
+        twin_residual_rms_deg: twin_residual,
+    })
+}
+
+/// The steady-state-error runs of `motor` in `real`, measured and replayed with an offset per
+/// movement drawn from the twin's `faults.offset_units` (seeded by the experiment's seed and the
+/// run's id). `None` when `real` has no such run.
+fn plateau_row(
+    exp: &Experiment,
+    real: &Dataset,
+    motor: usize,
+    healthy_points: &[SagPoint],
+) -> Option<PlateauRow> {
+    let m = exp.diagnosed();
+    let n = exp.robot.dof();
+    let label = Condition::SteadyStateError {
+        motor: u8::try_from(motor).ok()?,
+    }
+    .id(m);
+    let twin = replay_config(&exp.config.twin);
+    let [lo, hi] = twin.faults.offset_units;
+    let rad_per_unit = ServoEncoding::HIWONDER_BUS.rad_per_unit();
+    let j = motor - 1;
+    let (mut real_abs, mut twin_abs) = (Vec::new(), Vec::new());
+    for tr in real.trajectories.iter().filter(|t| t.label == label) {
+        let mut rng = StdRng::seed_from_u64(exp.config.seed ^ (u64::from(tr.id) << 32));
+        let mut received = tr.cmd.clone();
+        for &start in &tr.movement_starts(m) {
+            let units = if hi > lo {
+                rng.random_range(lo..=hi)
+            } else {
+                lo
+            };
+            let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let offset = sign * units * rad_per_unit;
+            for k in start..tr.steps() {
+                received[k * n + j] = tr.cmd[k * n + j] + offset;
+            }
+        }
+        let pos = replay(&exp.robot, &twin, &received, tr.pos_at(0));
+        for k in settled_move_ends(tr, m, twin.dt) {
+            let cmd = tr.cmd_at(k)[j];
+            real_abs.push((tr.pos_at(k)[j] - cmd).abs().to_degrees());
+            twin_abs.push((pos[k * n + j] - cmd).abs().to_degrees());
+        }
+    }
+    if real_abs.is_empty() {
+        return None;
+    }
+    let healthy: Vec<f64> = healthy_points
+        .iter()
+        .filter(|p| p.motor == motor)
+        .map(|p| p.real_error_deg.abs())
+        .collect();
+    let q = |v: &[f64], p: f64| quantile(v, p).unwrap_or(f64::NAN);
+    Some(PlateauRow {
+        motor,
+        moves: real_abs.len(),
+        real_median_abs_deg: median(&real_abs).unwrap_or(f64::NAN),
+        twin_median_abs_deg: median(&twin_abs).unwrap_or(f64::NAN),
+        real_abs_deg_q10_q90: [q(&real_abs, 0.1), q(&real_abs, 0.9)],
+        twin_abs_deg_q10_q90: [q(&twin_abs, 0.1), q(&twin_abs, 0.9)],
+        healthy_median_abs_deg: median(&healthy).unwrap_or(f64::NAN),
+    })
 }

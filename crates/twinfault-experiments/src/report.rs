@@ -232,6 +232,7 @@ pub fn report(exp: &Experiment, metrics: &Metrics, traces: &Traces) -> String {
                 .join(" | "),
             f.xyz_rmse_mm
         );
+        s.push_str(&f.sag_markdown());
     }
     selection_summary(&mut s, metrics);
     let _ = writeln!(

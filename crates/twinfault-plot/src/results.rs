@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use twinfault_results::{Metrics, Traces, files, parse_predictions_csv, parse_timing_csv};
 
 use crate::error::PlotError;
-use crate::figures::{accuracy, confusion, onset, residuals, series, sweep, timing};
+use crate::figures::{accuracy, confusion, onset, residuals, sag, series, sweep, timing};
 use crate::names::file_part;
 
 /// Reads `path` as text; `None` if it does not exist (any other I/O error is an error).
@@ -56,6 +56,8 @@ fn parse_json<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result
 ///   several): x, y, z truth against the free-running surrogate;
 /// - `fidelity.png` (traces, if measured): a real run against its replay in the twin, joints
 ///   (degrees, with the command) and x, y, z (mm);
+/// - `sag.png` (traces, if measured): per motor, the healthy real runs' end-of-move errors
+///   against the joint's gravity torque, measured and replayed;
 /// - `sweep.png` (traces, noise sweeps): accuracy against the xyz noise standard deviation,
 ///   with Wilson 95 % intervals from the saved counts.
 ///
@@ -140,6 +142,7 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         }
         if let Some(f) = &tr.fidelity {
             keep(series::fidelity(&out, f)?);
+            keep(sag::sag(&out, &f.sag, &f.sag_points)?);
         }
         // Accuracy against noise; a seed study's spread is a table in report.md.
         let noise: Vec<_> = tr
@@ -151,6 +154,27 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         if !noise.is_empty() {
             keep(sweep::sweep(&out, &noise)?);
         }
+    }
+    Ok(written)
+}
+
+/// The figures of a fidelity measurement alone (`twinfault fidelity`'s folder: `traces.json`
+/// with its `fidelity`, no `metrics.json`): `fidelity.png` and `sag.png`. Nothing when the traces hold no
+/// fidelity.
+pub fn plot_fidelity(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    let traces_path = dir.join(files::TRACES);
+    let Some(text) = read_optional(&traces_path)? else {
+        return Err(PlotError::Missing {
+            path: traces_path,
+            needed_for: "the fidelity figures",
+        });
+    };
+    let traces: Traces = parse_json(&text, &traces_path)?;
+    let out = dir.join(files::FIGURES);
+    let mut written = Vec::new();
+    if let Some(f) = &traces.fidelity {
+        written.extend(series::fidelity(&out, f)?);
+        written.extend(sag::sag(&out, &f.sag, &f.sag_points)?);
     }
     Ok(written)
 }

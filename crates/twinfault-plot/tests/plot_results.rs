@@ -182,6 +182,9 @@ fn traces() -> Traces {
                 real_xyz: t.iter().map(|&t| xyz(t, 1.0)).collect(),
                 twin_xyz: t.iter().map(|&t| xyz(t, 1.02)).collect(),
             },
+            sag: Vec::new(),
+            sag_points: Vec::new(),
+            steady_state_error: Vec::new(),
         }),
         sweep: [0.0, 0.5e-3, 1e-3, 2e-3]
             .iter()

@@ -35,8 +35,8 @@ pub use tables::{
     timing_csv,
 };
 pub use traces::{
-    DetectionTrace, Fidelity, FidelityRow, FidelityTrace, FreeRunTrace, ObserverTrace, SweepPoint,
-    Traces,
+    DetectionTrace, Fidelity, FidelityRow, FidelityTrace, FreeRunTrace, ObserverTrace, PlateauRow,
+    SagPoint, SagRow, SweepPoint, Traces,
 };
 
 /// `value` as pretty-printed JSON (`path` names the file in the error).

@@ -135,6 +135,84 @@ pub struct Fidelity {
     pub xyz_rmse_mm: f64,
     /// The run drawn in the figure, with time, measured and replayed joints (rad) and xyz (m).
     pub example: FidelityTrace,
+    /// Per diagnosed motor, how far the healthy runs' moves end from their command against the
+    /// gravity torque the joint carries, measured and replayed (empty in results written before
+    /// it was measured).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sag: Vec<SagRow>,
+    /// Every end of a move behind `sag`, for the figure.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sag_points: Vec<SagPoint>,
+    /// Per motor with steady-state-error runs among the real ones: the faulty motor's end-of-move
+    /// error, measured, and replayed in the twin with the twin's steady-state-error fault.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub steady_state_error: Vec<PlateauRow>,
+}
+
+/// One move's end in a healthy real run: the gravity torque on a motor's joint at the commanded
+/// pose, and the angle the joint ends past its command, measured and in the twin's replay.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SagPoint {
+    /// Trajectory id of the real run.
+    pub trajectory: u32,
+    /// Motor (1-based).
+    pub motor: usize,
+    /// Gravity torque about the joint's axis (N·m).
+    pub gravity_torque_nm: f64,
+    /// Measured position minus command at the move's end (degrees).
+    pub real_error_deg: f64,
+    /// Replayed position minus command (degrees).
+    pub twin_error_deg: f64,
+}
+
+/// One motor's sag: the end-of-move errors of the healthy real runs against gravity, measured
+/// and replayed. The compliance is the least-squares slope through the origin (a servo of
+/// stiffness `k` sags `τ / k`); the residual is what that line leaves unexplained.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SagRow {
+    /// Motor (1-based).
+    pub motor: usize,
+    /// Move ends measured (the command at rest for at least 0.3 s before).
+    pub moves: usize,
+    /// Range of the gravity torque over those poses (N·m).
+    pub gravity_torque_nm: [f64; 2],
+    /// Measured compliance (degrees per N·m).
+    pub real_deg_per_nm: f64,
+    /// Replayed compliance (degrees per N·m).
+    pub twin_deg_per_nm: f64,
+    /// Median |measured end-of-move error| (degrees).
+    pub real_median_abs_deg: f64,
+    /// Median |replayed end-of-move error| (degrees).
+    pub twin_median_abs_deg: f64,
+    /// RMS of the measured end-of-move errors (degrees).
+    pub real_rms_deg: f64,
+    /// RMS of the replayed ones (degrees).
+    pub twin_rms_deg: f64,
+    /// RMS of the measured errors about the measured gravity line (degrees).
+    pub real_residual_rms_deg: f64,
+    /// RMS of the replayed errors about the replayed gravity line (degrees).
+    pub twin_residual_rms_deg: f64,
+}
+
+/// The steady-state-error fault of one motor at the ends of moves: measured on the real runs of
+/// that label, and replayed in the twin with an offset drawn per movement from the twin's fault
+/// configuration; the same motor's errors in the healthy runs for scale.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlateauRow {
+    /// Motor (1-based).
+    pub motor: usize,
+    /// Move ends measured (as for [`SagRow`]).
+    pub moves: usize,
+    /// Median |end-of-move error| of the faulty motor, measured (degrees).
+    pub real_median_abs_deg: f64,
+    /// The same, replayed with the twin's fault (degrees).
+    pub twin_median_abs_deg: f64,
+    /// 10 % and 90 % quantiles of the measured |error| (degrees).
+    pub real_abs_deg_q10_q90: [f64; 2],
+    /// 10 % and 90 % quantiles of the replayed |error| (degrees).
+    pub twin_abs_deg_q10_q90: [f64; 2],
+    /// Median |end-of-move error| of this motor in the healthy real runs (degrees).
+    pub healthy_median_abs_deg: f64,
 }
 
 /// One run, measured and replayed, for the figure.
@@ -157,6 +235,69 @@ pub struct FidelityTrace {
 }
 
 impl Fidelity {
+    /// The sag and steady-state-error tables as markdown (empty when neither was measured).
+    pub fn sag_markdown(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        if !self.sag.is_empty() {
+            s.push_str(
+                "### Ends of moves against gravity (healthy real runs, and their replay)\n\n\
+                 Position minus command where a move ends (the command at rest ≥ 0.3 s), against \
+                 the gravity torque on the joint at the commanded pose; compliance = slope of the \
+                 least-squares line through the origin, residual = RMS about it.\n\n\
+                 | motor | moves | gravity torque (N·m) | compliance real / twin (°/N·m) | \
+                 median abs real / twin (°) | RMS real / twin (°) | residual real / twin (°) |\n\
+                 |---|---|---|---|---|---|---|\n",
+            );
+            for r in &self.sag {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {:.3} … {:.3} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} |",
+                    r.motor,
+                    r.moves,
+                    r.gravity_torque_nm[0],
+                    r.gravity_torque_nm[1],
+                    r.real_deg_per_nm,
+                    r.twin_deg_per_nm,
+                    r.real_median_abs_deg,
+                    r.twin_median_abs_deg,
+                    r.real_rms_deg,
+                    r.twin_rms_deg,
+                    r.real_residual_rms_deg,
+                    r.twin_residual_rms_deg
+                );
+            }
+            s.push('\n');
+        }
+        if !self.steady_state_error.is_empty() {
+            s.push_str(
+                "### The steady-state-error fault at the ends of moves\n\n\
+                 |error| of the faulty motor where a move ends: the real runs of that label, and \
+                 their commands replayed in the twin with an offset per movement drawn from \
+                 `twin.faults.offset_units`; the same motor in the healthy real runs for scale.\n\n\
+                 | motor | moves | median real / twin (°) | 10–90 % real (°) | 10–90 % twin (°) | \
+                 healthy real median (°) |\n|---|---|---|---|---|---|\n",
+            );
+            for r in &self.steady_state_error {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {:.2} / {:.2} | {:.2} … {:.2} | {:.2} … {:.2} | {:.2} |",
+                    r.motor,
+                    r.moves,
+                    r.real_median_abs_deg,
+                    r.twin_median_abs_deg,
+                    r.real_abs_deg_q10_q90[0],
+                    r.real_abs_deg_q10_q90[1],
+                    r.twin_abs_deg_q10_q90[0],
+                    r.twin_abs_deg_q10_q90[1],
+                    r.healthy_median_abs_deg
+                );
+            }
+            s.push('\n');
+        }
+        s
+    }
+
     /// The per-run table as CSV, one row per run (the overall RMSEs are in `metrics.json`'s
     /// `twin.fidelity` and in this report).
     pub fn to_csv(&self) -> String {

@@ -151,7 +151,7 @@ fn real_main() -> Result<()> {
         }
         Command::Fidelity { config, out } => {
             let fidelity = tools::fidelity::run(&config, out)?;
-            let figures = twinfault_plot::plot_results(&fidelity.out)?;
+            let figures = twinfault_plot::plot_fidelity(&fidelity.out)?;
             print!("{fidelity}");
             print_paths(&figures);
             Ok(())

@@ -129,3 +129,55 @@ fn an_unknown_stage_to_force_lists_the_stages() {
         "{stderr}"
     );
 }
+
+/// `twinfault fidelity` writes its folder (no metrics.json: it once failed here asking for one)
+/// and measures the servos against the recordings: on nine_class's real runs the twin sags with
+/// gravity (a positive compliance for the shoulder, almost all of its end-of-move error on the
+/// gravity line), and the replayed steady-state-error fault ends moves farther from the command
+/// than the healthy real runs do.
+#[test]
+fn fidelity_measures_sag_and_the_steady_state_error_fault() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_twinfault"))
+        .arg("fidelity")
+        .arg(repo().join("experiments/nine_class.toml"))
+        .arg("--out")
+        .arg(tmp.path().join("fid"))
+        .output()
+        .expect("the binary runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("Ends of moves against gravity"), "{stdout}");
+    for f in ["fidelity.csv", "traces.json", "figures/fidelity.png"] {
+        assert!(tmp.path().join("fid").join(f).is_file(), "{f}");
+    }
+    let traces: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.path().join("fid/traces.json")).unwrap())
+            .unwrap();
+    let f = &traces["fidelity"];
+    let sag = f["sag"].as_array().unwrap();
+    assert_eq!(sag.len(), 4);
+    let shoulder = &sag[1];
+    assert!(
+        shoulder["twin_deg_per_nm"].as_f64().unwrap() > 0.5,
+        "{shoulder}"
+    );
+    assert!(
+        shoulder["twin_residual_rms_deg"].as_f64().unwrap()
+            < 0.5 * shoulder["twin_rms_deg"].as_f64().unwrap(),
+        "{shoulder}"
+    );
+    let sse = f["steady_state_error"].as_array().unwrap();
+    assert_eq!(sse.len(), 4);
+    for row in sse {
+        assert!(
+            row["twin_median_abs_deg"].as_f64().unwrap()
+                > row["healthy_median_abs_deg"].as_f64().unwrap(),
+            "{row}"
+        );
+    }
+}

@@ -20,7 +20,13 @@ pub struct FidelityRun {
 
 impl fmt::Display for FidelityRun {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.fidelity.to_csv())
+        f.write_str(&self.fidelity.to_csv())?;
+        let tables = self.fidelity.sag_markdown();
+        if !tables.is_empty() {
+            writeln!(f)?;
+            f.write_str(&tables)?;
+        }
+        Ok(())
     }
 }
 

@@ -372,6 +372,9 @@ mod tests {
             joint_rmse_deg: Vec::new(),
             xyz_rmse_mm: f64::NAN,
             example: FidelityTrace::default(),
+            sag: Vec::new(),
+            sag_points: Vec::new(),
+            steady_state_error: Vec::new(),
         };
         assert_eq!(fidelity(dir.path(), &f).unwrap(), None);
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
