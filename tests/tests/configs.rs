@@ -189,6 +189,20 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &with("[real]\nrecordings = \"no/such/dir\""),
             &["real.recordings", "not a directory"],
         ),
+        (
+            &with(
+                "[real]\nrecordings = \"../robots/armpi_fpv/recordings/2024-10-03\"\n\
+                 fold = { index = 2, of = 2 }",
+            ),
+            &["real.fold", "0 <= index < of"],
+        ),
+        (
+            &with(
+                "[real]\nrecordings = \"../robots/armpi_fpv/recordings/2024-10-03\"\n\
+                 fold = { index = 0, of = 1 }",
+            ),
+            &["real.fold", "at least 2 folds"],
+        ),
         // The robot section names joints the URDF does not have.
         (&with("actuated = [\"joint9\"]"), &["joint9"]),
         (&with("diagnosed = 9"), &["robot.diagnosed", "1..=5"]),

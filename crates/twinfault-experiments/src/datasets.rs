@@ -122,13 +122,34 @@ pub fn import_real(
     let Some(mut data) = import_recordings(exp, policy)? else {
         return Ok(None);
     };
+    let tested = tested_runs(exp, &data.trajectories);
+    let mut flags = tested.iter();
+    data.trajectories
+        .retain(|_| *flags.next().expect("one flag per trajectory"));
+    data.refresh_counts();
+    Ok(Some(data))
+}
+
+/// Per trajectory of `recordings` (all labels of the real recordings), whether the experiment
+/// tests on it: its label is tested and, with `real.fold`, it lies in that fold (see
+/// [`Fold`](crate::config::Fold)). The others are held out, e.g. for `twinfault fit-servo`.
+pub fn tested_runs(exp: &Experiment, recordings: &[Trajectory]) -> Vec<bool> {
     let keep: Vec<u8> = real_conditions(exp)
         .iter()
         .map(|c| c.id(exp.diagnosed()))
         .collect();
-    data.trajectories.retain(|t| keep.contains(&t.label));
-    data.refresh_counts();
-    Ok(Some(data))
+    let fold = exp.config.real.as_ref().and_then(|r| r.fold);
+    recordings
+        .iter()
+        .map(|t| {
+            // Its position among its label's runs, in recording (id) order.
+            let position = recordings
+                .iter()
+                .filter(|o| o.label == t.label && o.id < t.id)
+                .count();
+            keep.contains(&t.label) && fold.is_none_or(|f| position % f.of == f.index)
+        })
+        .collect()
 }
 
 /// Imports every label of the experiment's real recordings, tested or not (`None` without a

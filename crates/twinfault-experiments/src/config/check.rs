@@ -100,6 +100,17 @@ impl ExperimentConfig {
             if let Some(labels) = &real.labels {
                 parse_labels(labels, self.robot.diagnosed).map_err(|p| bad("real.labels", p))?;
             }
+            if let Some(fold) = real.fold
+                && !(fold.of >= 2 && fold.index < fold.of)
+            {
+                return Err(bad(
+                    "real.fold",
+                    format!(
+                        "{{ index = {}, of = {} }}: expected at least 2 folds and 0 <= index < of",
+                        fold.index, fold.of
+                    ),
+                ));
+            }
             if real.glitches.is_empty() {
                 return Err(bad(
                     "real.glitches",

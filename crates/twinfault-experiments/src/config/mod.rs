@@ -125,6 +125,24 @@ pub struct RealSection {
     /// Layout of the recordings (default: the ArmPi FPV sessions').
     #[serde(default)]
     pub layout: RecordingLayout,
+    /// Test on one fold of the runs only, for cross-fitting what is identified from the other
+    /// folds (e.g. `twinfault fit-servo`, which fits on every run not tested on) (default: none,
+    /// every run of the tested labels).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fold: Option<Fold>,
+}
+
+/// One fold of the real runs, stratified by label: of every label's runs in recording order,
+/// those at positions `index`, `index + of`, `index + 2·of`, … (0-based).
+///
+/// In TOML: `fold = { index = 0, of = 2 }`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fold {
+    /// Which fold, `0 ≤ index < of`.
+    pub index: usize,
+    /// How many folds, ≥ 2.
+    pub of: usize,
 }
 
 fn default_glitches() -> Vec<GlitchPolicy> {
