@@ -113,7 +113,7 @@ pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
 }
 
 /// The twin as a replay sees it: nominal physics, no sensor noise, no quantization.
-fn replay_config(twin: &TwinConfig) -> TwinConfig {
+pub fn replay_config(twin: &TwinConfig) -> TwinConfig {
     let mut twin = twin.clone();
     twin.noise.xyz_std = 0.0;
     twin.noise.quantize = false;
@@ -142,6 +142,26 @@ fn settled_move_ends(tr: &Trajectory, joints: usize, dt: f64) -> Vec<usize> {
     .collect()
 }
 
+/// At every settled move end of `tr` (see [`settled_move_ends`]), position minus command of
+/// the first `joints` joints (degrees), the positions `pos` (`steps × n`, rad) being the
+/// recording's own or a replay's.
+pub fn end_of_move_errors(
+    tr: &Trajectory,
+    pos: &[f64],
+    n: usize,
+    joints: usize,
+    dt: f64,
+) -> Vec<Vec<f64>> {
+    settled_move_ends(tr, joints, dt)
+        .into_iter()
+        .map(|k| {
+            (0..joints)
+                .map(|j| (pos[k * n + j] - tr.cmd_at(k)[j]).to_degrees())
+                .collect()
+        })
+        .collect()
+}
+
 /// The least-squares slope through the origin of `y` on `x`, and the RMS of `y` about it.
 fn line_through_origin(x: &[f64], y: &[f64]) -> (f64, f64) {
     let sxx: f64 = x.iter().map(|v| v * v).sum();
@@ -163,7 +183,8 @@ fn rms(v: impl Iterator<Item = f64>) -> f64 {
     }
 }
 
-fn median_abs(v: &[f64]) -> f64 {
+/// The median of `|v|` (NaN when empty).
+pub fn median_abs(v: &[f64]) -> f64 {
     let abs: Vec<f64> = v.iter().map(|x| x.abs()).collect();
     median(&abs).unwrap_or(f64::NAN)
 }
@@ -198,6 +219,48 @@ fn sag_row(motor: usize, points: &[SagPoint]) -> Option<SagRow> {
 /// The steady-state-error runs of `motor` in `real`, measured and replayed with an offset per
 /// movement drawn from the twin's `faults.offset_units` (seeded by the experiment's seed and the
 /// run's id). `None` when `real` has no such run.
+/// The steady-state-error fault of motor `j` (0-based) replayed on the commands of `tr`: an
+/// offset per movement drawn from `twin.faults.offset_units` (seeded by `seed` and the run's
+/// id). Returns |position − command| of motor `j` at every settled move end (degrees), measured
+/// and replayed.
+pub fn offset_end_errors(
+    exp: &Experiment,
+    twin: &TwinConfig,
+    tr: &Trajectory,
+    j: usize,
+    seed: u64,
+) -> (Vec<f64>, Vec<f64>) {
+    let m = exp.diagnosed();
+    let n = exp.robot.dof();
+    let [lo, hi] = twin.faults.offset_units;
+    let rad_per_unit = ServoEncoding::HIWONDER_BUS.rad_per_unit();
+    let mut rng = StdRng::seed_from_u64(seed ^ (u64::from(tr.id) << 32));
+    let mut received = tr.cmd.clone();
+    for &start in &tr.movement_starts(m) {
+        let units = if hi > lo {
+            rng.random_range(lo..=hi)
+        } else {
+            lo
+        };
+        let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        let offset = sign * units * rad_per_unit;
+        for k in start..tr.steps() {
+            received[k * n + j] = tr.cmd[k * n + j] + offset;
+        }
+    }
+    let pos = replay(&exp.robot, twin, &received, tr.pos_at(0));
+    settled_move_ends(tr, m, twin.dt)
+        .into_iter()
+        .map(|k| {
+            let cmd = tr.cmd_at(k)[j];
+            (
+                (tr.pos_at(k)[j] - cmd).abs().to_degrees(),
+                (pos[k * n + j] - cmd).abs().to_degrees(),
+            )
+        })
+        .unzip()
+}
+
 fn plateau_row(
     exp: &Experiment,
     real: &Dataset,
@@ -205,37 +268,16 @@ fn plateau_row(
     healthy_points: &[SagPoint],
 ) -> Option<PlateauRow> {
     let m = exp.diagnosed();
-    let n = exp.robot.dof();
     let label = Condition::SteadyStateError {
         motor: u8::try_from(motor).ok()?,
     }
     .id(m);
     let twin = replay_config(&exp.config.twin);
-    let [lo, hi] = twin.faults.offset_units;
-    let rad_per_unit = ServoEncoding::HIWONDER_BUS.rad_per_unit();
-    let j = motor - 1;
     let (mut real_abs, mut twin_abs) = (Vec::new(), Vec::new());
     for tr in real.trajectories.iter().filter(|t| t.label == label) {
-        let mut rng = StdRng::seed_from_u64(exp.config.seed ^ (u64::from(tr.id) << 32));
-        let mut received = tr.cmd.clone();
-        for &start in &tr.movement_starts(m) {
-            let units = if hi > lo {
-                rng.random_range(lo..=hi)
-            } else {
-                lo
-            };
-            let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-            let offset = sign * units * rad_per_unit;
-            for k in start..tr.steps() {
-                received[k * n + j] = tr.cmd[k * n + j] + offset;
-            }
-        }
-        let pos = replay(&exp.robot, &twin, &received, tr.pos_at(0));
-        for k in settled_move_ends(tr, m, twin.dt) {
-            let cmd = tr.cmd_at(k)[j];
-            real_abs.push((tr.pos_at(k)[j] - cmd).abs().to_degrees());
-            twin_abs.push((pos[k * n + j] - cmd).abs().to_degrees());
-        }
+        let (r, t) = offset_end_errors(exp, &twin, tr, motor - 1, exp.config.seed);
+        real_abs.extend(r);
+        twin_abs.extend(t);
     }
     if real_abs.is_empty() {
         return None;

@@ -10,13 +10,14 @@
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use twinfault_data::Trajectory;
+use twinfault_data::{Condition, Trajectory};
 use twinfault_results::csv_text;
 use twinfault_twin::replay;
 
 use crate::config::Experiment;
-use crate::datasets::real_conditions;
+use crate::datasets::tested_runs;
 use crate::error::ExperimentError;
+use crate::fidelity::{end_of_move_errors, median_abs, offset_end_errors, replay_config};
 
 /// Fraction of a motor-run's samples, the smallest errors, that its score averages.
 pub const KEPT_FRACTION: f64 = 0.75;
@@ -33,6 +34,10 @@ pub struct ServoFitRow {
     pub motor_deg: Vec<f64>,
     /// Score over all motor-runs (degrees).
     pub all_deg: f64,
+    /// Per diagnosed motor, the median |position − command| of the replay where a move ends
+    /// (the command at rest ≥ 0.3 s), over the runs in which that motor worked normally
+    /// (degrees).
+    pub end_median_abs_deg: Vec<f64>,
 }
 
 /// The fit: every grid point, and the best ones.
@@ -48,6 +53,37 @@ pub struct ServoFit {
     pub best: usize,
     /// Index into `rows` of each motor's best score (`None` for a motor without runs).
     pub best_per_motor: Vec<Option<usize>>,
+    /// Per diagnosed motor, the measured median |position − command| where a move ends, over
+    /// the same motor-runs (degrees).
+    pub real_end_median_abs_deg: Vec<f64>,
+    /// Index into `rows` of each motor's closest replayed end-of-move median to the measured
+    /// one (`None` for a motor without runs).
+    pub best_end_per_motor: Vec<Option<usize>>,
+    /// Index into `rows` of the smallest sum over motors of that distance.
+    pub best_end: usize,
+    /// The steady-state-error fault's magnitude, when steady-state-error runs are held out.
+    pub offset: Option<OffsetFit>,
+}
+
+/// Factors on `twin.faults.offset_units` that [`fit_servo`] tries.
+pub const OFFSET_SCALES: [f64; 9] = [0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0];
+
+/// The steady-state-error fault's magnitude fitted on the held-out runs with that fault: their
+/// commands replayed in the twin (servo of [`ServoFit::best_end`]) with an offset per movement
+/// drawn from `twin.faults.offset_units` times each of [`OFFSET_SCALES`], the faulty motor's
+/// median |position − command| at the ends of moves compared with the measured one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OffsetFit {
+    /// The held-out runs with a steady-state error.
+    pub runs: Vec<u32>,
+    /// Measured median (degrees).
+    pub real_median_abs_deg: f64,
+    /// Per scale of [`OFFSET_SCALES`], the replayed median (degrees).
+    pub twin_median_abs_deg: Vec<f64>,
+    /// Index of the closest scale.
+    pub best: usize,
+    /// `twin.faults.offset_units` times the closest scale (servo units).
+    pub offset_units: [f64; 2],
 }
 
 /// The mean of the smallest [`KEPT_FRACTION`] of `errors` (consumed).
@@ -67,10 +103,12 @@ pub fn fit_servo(
 ) -> Result<ServoFit, ExperimentError> {
     let m = exp.diagnosed();
     let n = exp.robot.dof();
-    let tested: Vec<u8> = real_conditions(exp).iter().map(|c| c.id(m)).collect();
+    let tested = tested_runs(exp, recordings);
     let held_out: Vec<_> = recordings
         .iter()
-        .filter(|t| !tested.contains(&t.label))
+        .zip(&tested)
+        .filter(|(_, tested)| !**tested)
+        .map(|(t, _)| t)
         .collect();
     if let Some(empty) = held_out.iter().find(|t| t.steps() == 0) {
         return Err(ExperimentError::invalid(
@@ -83,8 +121,8 @@ pub fn fit_servo(
         return Err(ExperimentError::invalid(
             &exp.path,
             "real.labels",
-            "every label of the recordings is in this experiment's real test set: no run is \
-             held out to fit the servo on",
+            "every run of the recordings is in this experiment's real test set: no run is held \
+             out to fit the servo on (test on fewer labels, or on one `real.fold`)",
         ));
     }
     // The values themselves are checked with the twin's own limits, per grid point below.
@@ -106,9 +144,7 @@ pub fn fit_servo(
     let mut rows = Vec::new();
     for &delay_s in delays_s {
         for &deadband_deg in deadbands_deg {
-            let mut twin = exp.config.twin.clone();
-            twin.noise.xyz_std = 0.0;
-            twin.noise.quantize = false;
+            let mut twin = replay_config(&exp.config.twin);
             twin.servo.delay_s = delay_s;
             twin.servo.deadband_deg = deadband_deg;
             twin.check().map_err(|e| {
@@ -118,25 +154,31 @@ pub fn fit_servo(
                     format!("grid point ({delay_s} s, {deadband_deg}°): {e}"),
                 )
             })?;
-            // Per run: (motor, score) of each motor that worked normally.
-            let scores: Vec<Vec<(usize, f64)>> = held_out
+            // Per run: (motor, score, its replay's end-of-move errors) of each motor that
+            // worked normally.
+            type MotorScore = (usize, f64, Vec<f64>);
+            let scores: Vec<Vec<MotorScore>> = held_out
                 .par_iter()
                 .map(|tr| {
                     let pos = replay(&exp.robot, &twin, &tr.cmd, tr.pos_at(0));
+                    let ends = end_of_move_errors(tr, &pos, n, m, twin.dt);
                     (0..m)
                         .filter(|&j| works(tr, j))
                         .map(|j| {
                             let errors = (0..tr.steps())
                                 .map(|k| (pos[k * n + j] - tr.pos_at(k)[j]).abs().to_degrees())
                                 .collect();
-                            (j, kept_mean(errors))
+                            let end = ends.iter().map(|e| e[j]).collect();
+                            (j, kept_mean(errors), end)
                         })
                         .collect()
                 })
                 .collect();
             let mut sum = vec![0.0; m];
-            for (j, s) in scores.iter().flatten() {
+            let mut ends = vec![Vec::new(); m];
+            for (j, s, e) in scores.iter().flatten() {
                 sum[*j] += s;
+                ends[*j].extend_from_slice(e);
             }
             let total: f64 = sum.iter().sum();
             rows.push(ServoFitRow {
@@ -152,6 +194,7 @@ pub fn fit_servo(
                 } else {
                     total / count as f64
                 },
+                end_median_abs_deg: ends.iter().map(|e| median_abs(e)).collect(),
             });
         }
     }
@@ -168,12 +211,87 @@ pub fn fit_servo(
         )
     })?;
     let best_per_motor = (0..m).map(|j| argmin(&|r| r.motor_deg[j])).collect();
+    // The measured end-of-move errors, real position against its own command.
+    let mut real_ends = vec![Vec::new(); m];
+    for tr in &held_out {
+        for e in end_of_move_errors(tr, &tr.pos, tr.n_joints, m, exp.config.twin.dt) {
+            for j in (0..m).filter(|&j| works(tr, j)) {
+                real_ends[j].push(e[j]);
+            }
+        }
+    }
+    let real_end_median_abs_deg: Vec<f64> = real_ends.iter().map(|e| median_abs(e)).collect();
+    let best_end_per_motor = (0..m)
+        .map(|j| argmin(&|r| (r.end_median_abs_deg[j] - real_end_median_abs_deg[j]).abs()))
+        .collect();
+    let best_end = argmin(&|r| {
+        (0..m)
+            .filter(|&j| motor_runs[j] > 0)
+            .map(|j| (r.end_median_abs_deg[j] - real_end_median_abs_deg[j]).abs())
+            .sum()
+    })
+    .unwrap_or(best);
+    let offset = fit_offset(exp, &held_out, &rows[best_end]);
     Ok(ServoFit {
         runs: held_out.iter().map(|t| t.id).collect(),
         motor_runs,
         rows,
         best,
         best_per_motor,
+        real_end_median_abs_deg,
+        best_end_per_motor,
+        best_end,
+        offset,
+    })
+}
+
+/// [`OffsetFit`] on the held-out steady-state-error runs (`None` without any), with the servo of
+/// grid row `servo`.
+fn fit_offset(
+    exp: &Experiment,
+    held_out: &[&Trajectory],
+    servo: &ServoFitRow,
+) -> Option<OffsetFit> {
+    let faulty: Vec<(&Trajectory, usize)> = held_out
+        .iter()
+        .filter_map(|t| match Condition::from_id(t.label, exp.diagnosed()) {
+            Some(Condition::SteadyStateError { motor }) => Some((*t, usize::from(motor) - 1)),
+            _ => None,
+        })
+        .collect();
+    if faulty.is_empty() {
+        return None;
+    }
+    let mut twin = replay_config(&exp.config.twin);
+    twin.servo.delay_s = servo.delay_s;
+    twin.servo.deadband_deg = servo.deadband_deg;
+    let base = twin.faults.offset_units;
+    let mut real_median = f64::NAN;
+    let twin_median: Vec<f64> = OFFSET_SCALES
+        .iter()
+        .map(|&scale| {
+            twin.faults.offset_units = [base[0] * scale, base[1] * scale];
+            let (real, replayed): (Vec<Vec<f64>>, Vec<Vec<f64>>) = faulty
+                .par_iter()
+                .map(|&(tr, j)| offset_end_errors(exp, &twin, tr, j, exp.config.seed))
+                .unzip();
+            real_median = median_abs(&real.concat());
+            median_abs(&replayed.concat())
+        })
+        .collect();
+    let best = (0..OFFSET_SCALES.len())
+        .min_by(|&a, &b| {
+            (twin_median[a] - real_median)
+                .abs()
+                .total_cmp(&(twin_median[b] - real_median).abs())
+        })
+        .expect("OFFSET_SCALES is not empty");
+    Some(OffsetFit {
+        runs: faulty.iter().map(|(t, _)| t.id).collect(),
+        real_median_abs_deg: real_median,
+        twin_median_abs_deg: twin_median,
+        best,
+        offset_units: [base[0] * OFFSET_SCALES[best], base[1] * OFFSET_SCALES[best]],
     })
 }
 
@@ -184,12 +302,14 @@ impl ServoFit {
         let mut header = vec!["delay_s".to_string(), "deadband_deg".to_string()];
         header.extend((1..=m).map(|j| format!("motor_{j}_deg")));
         header.push("all_deg".into());
+        header.extend((1..=m).map(|j| format!("motor_{j}_end_median_abs_deg")));
         csv_text(
             &header,
             self.rows.iter().map(|r| {
                 let mut row = vec![r.delay_s.to_string(), r.deadband_deg.to_string()];
                 row.extend(r.motor_deg.iter().map(|v| format!("{v:.4}")));
                 row.push(format!("{:.4}", r.all_deg));
+                row.extend(r.end_median_abs_deg.iter().map(|v| format!("{v:.4}")));
                 row
             }),
         )

@@ -10,6 +10,10 @@ use crate::config::ExperimentConfig;
 use crate::error::ExperimentError;
 use crate::servo_fit::{ServoFit, fit_servo};
 
+fn rounded(v: &[f64]) -> Vec<f64> {
+    v.iter().map(|x| (x * 1000.0).round() / 1000.0).collect()
+}
+
 /// What `fit-servo` wrote; prints the best grid points and the CSV's path.
 #[derive(Debug, Clone)]
 pub struct ServoFitRun {
@@ -51,6 +55,41 @@ impl fmt::Display for ServoFitRun {
                 Some(i) => self.show(f, &format!("best for motor {}", j + 1), *i)?,
                 None => writeln!(f, "motor {}: faulty in every held-out run", j + 1)?,
             }
+        }
+        let end = &fit.rows[fit.best_end];
+        writeln!(
+            f,
+            "ends of moves, measured median |error| per motor {:?} deg; closest replay over all \
+             motors: delay {} s, deadband {} deg ({:?} deg)",
+            rounded(&fit.real_end_median_abs_deg),
+            end.delay_s,
+            end.deadband_deg,
+            rounded(&end.end_median_abs_deg)
+        )?;
+        for (j, best) in fit.best_end_per_motor.iter().enumerate() {
+            if let Some(i) = best {
+                let r = &fit.rows[*i];
+                writeln!(
+                    f,
+                    "  motor {}: closest replay delay {} s, deadband {} deg ({:.3} deg)",
+                    j + 1,
+                    r.delay_s,
+                    r.deadband_deg,
+                    r.end_median_abs_deg[j]
+                )?;
+            }
+        }
+        if let Some(o) = &fit.offset {
+            writeln!(
+                f,
+                "steady-state error ({} runs): measured median |error| of the faulty motor {:.3} \
+                 deg; replayed per offset scale {:?} deg; closest scale {} (offset_units = {:?})",
+                o.runs.len(),
+                o.real_median_abs_deg,
+                rounded(&o.twin_median_abs_deg),
+                crate::servo_fit::OFFSET_SCALES[o.best],
+                o.offset_units
+            )?;
         }
         writeln!(f, "{}", self.csv().display())
     }
