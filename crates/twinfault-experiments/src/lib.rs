@@ -17,6 +17,7 @@ pub mod fidelity;
 mod keys;
 pub mod models;
 mod pipeline;
+pub mod pool;
 mod prepare;
 pub mod report;
 pub mod results;

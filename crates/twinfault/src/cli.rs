@@ -169,6 +169,16 @@ pub(crate) enum Command {
         #[arg(long)]
         markdown: Option<PathBuf>,
     },
+    /// Pool the folds of a cross-fitted experiment (each tested on its own `real.fold`) into one
+    /// out-of-fold result: summed counts, confusion matrices and Wilson intervals.
+    Pool {
+        /// The folds' results directories, e.g. `results/nine_class_fold0 results/nine_class_fold1`.
+        #[arg(required = true, num_args = 2..)]
+        folds: Vec<PathBuf>,
+        /// Where `pooled.json` and `report.md` are written.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Replay the healthy real runs' commands in the twin and measure the sim-to-real gap.
     Fidelity {
         /// The experiment configuration (its `[real]` section names the recordings).

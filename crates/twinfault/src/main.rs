@@ -130,6 +130,12 @@ fn real_main() -> Result<()> {
             print!("{imported}");
             Ok(())
         }
+        Command::Pool { folds, out } => {
+            let pooled = twinfault_experiments::pool::pool(&folds)?;
+            pooled.write(&out)?;
+            print!("{pooled}");
+            Ok(())
+        }
         Command::Compare { a, b, markdown } => {
             let comparison = twinfault_experiments::compare::compare(&a, &b)?;
             print!("{comparison}");
