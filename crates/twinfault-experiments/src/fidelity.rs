@@ -142,9 +142,9 @@ fn settled_move_ends(tr: &Trajectory, joints: usize, dt: f64) -> Vec<usize> {
     .collect()
 }
 
-/// At every settled move end of `tr` (see [`settled_move_ends`]), position minus command of
-/// the first `joints` joints (degrees), the positions `pos` (`steps × n`, rad) being the
-/// recording's own or a replay's.
+/// At every settled move end of `tr` (a movement's last step, its commands at rest for at
+/// least 0.3 s), position minus command of the first `joints` joints (degrees), the positions
+/// `pos` (`steps × n`, rad) being the recording's own or a replay's.
 pub fn end_of_move_errors(
     tr: &Trajectory,
     pos: &[f64],

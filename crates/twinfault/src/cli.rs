@@ -188,10 +188,12 @@ pub(crate) enum Command {
         out: Option<PathBuf>,
     },
     /// Fit the servo's transport delay and deadband on the real runs the experiment does not
-    /// test on (e.g. paper.toml's labels 5-8), by replaying their commands in the twin.
+    /// test on (e.g. paper.toml's labels 5-8, or the other folds of a `real.fold`), by
+    /// replaying their commands in the twin: by the tracking error, by the ends of moves, and
+    /// the steady-state error's magnitude where such runs are held out.
     FitServo {
-        /// The experiment configuration (its `[real]` section names the recordings and the
-        /// tested labels; only the other labels are used).
+        /// The experiment configuration (its `[real]` section names the recordings, the tested
+        /// labels and fold; only the other runs are used).
         config: PathBuf,
         /// Transport delays to try (s).
         #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.1])]
