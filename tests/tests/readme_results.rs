@@ -166,3 +166,49 @@ fn noise_sweep_table_matches_its_run() {
         );
     }
 }
+
+#[test]
+fn nine_class_table_matches_its_runs() {
+    let readme = read(&repo().join("README.md"));
+    let m = metrics("nine_class");
+    let pooled_path = repo().join("results/nine_class_crossfit/pooled.json");
+    let pooled: Value = serde_json::from_str(&read(&pooled_path)).expect("pooled.json");
+    let rows = table(&readme, "| method (nine classes)");
+    let keys = [
+        ("paper's bank", "mekf_surrogate"),
+        ("augmented bank", "mekf_surrogate_augmented"),
+        ("LSTM classifier", "lstm_classifier"),
+    ];
+    assert_eq!(rows.len(), keys.len(), "one row per method");
+    let real = "real_2024_10_03";
+    for (row, (label, key)) in rows.iter().zip(keys) {
+        assert!(
+            row[0].starts_with(label),
+            "row {:?} is not {label:?}",
+            row[0]
+        );
+        let correct =
+            |m: &Value, set: &str| method(m, set, key)["correct"].as_u64().expect("correct");
+        assert_eq!(
+            count(&row[1]),
+            (correct(&m, real), total(&m, real, key)),
+            "README nine_class {key}, twin-only: {:?}",
+            row[1]
+        );
+        if row[2] != "—" {
+            let p = &pooled["test_sets"][real]["methods"][key];
+            assert_eq!(
+                count(&row[2]),
+                (p["correct"].as_u64().unwrap(), p["n"].as_u64().unwrap()),
+                "README nine_class {key}, cross-fitted: {:?}",
+                row[2]
+            );
+        }
+        assert_eq!(
+            count(&row[3]),
+            (correct(&m, "twin_test"), total(&m, "twin_test", key)),
+            "README nine_class {key}, twin test: {:?}",
+            row[3]
+        );
+    }
+}
