@@ -54,6 +54,7 @@ const STAGES: [(&str, &[&str], &[&str]); 6] = [
         ],
         &[
             "src/evaluate_stage.rs",
+            "src/priced.rs",
             "src/evaluate.rs",
             "src/models.rs",
             "src/fidelity.rs",

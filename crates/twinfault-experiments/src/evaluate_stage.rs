@@ -20,6 +20,7 @@ use crate::evaluate::{
 use crate::fidelity::fidelity;
 use crate::models::{PhysicsModel, SurrogateModel};
 use crate::prepare::Prepared;
+use crate::priced;
 use crate::results::{
     CalibrationSummary, DecisionRules, FidelitySummary, FreeRunTrace, Metrics, Prediction,
     ProtocolCounts, SurrogateSummary, TestSetMetrics, Timing, Traces, TwinSummary, files, method,
@@ -112,6 +113,36 @@ pub(crate) fn evaluate_all(
     sets.retain(|(name, _, _)| keep_set(name));
 
     let surrogate = SurrogateModel::new(prepared.surrogate.to_step::<f32>());
+    // The augmented bank's offset observers priced on the healthy twin calibration runs.
+    let prices = match &prepared.bank.augmented {
+        Some(aug) => {
+            let healthy: Vec<&Trajectory> = splits
+                .calibration
+                .iter()
+                .map(|&i| &prepared.twin.trajectories[i])
+                .filter(|t| t.label == twinfault_data::Condition::Healthy.id(m))
+                .collect();
+            let verdicts = run_bank(
+                &surrogate,
+                &SurrogateInput { diagnosed: m },
+                aug,
+                m,
+                &healthy,
+                &|| {},
+            )?;
+            let prices = priced::prices_from(&verdicts);
+            if let Some(prices) = &prices {
+                p.say(format!(
+                    "{}: prices of the observers on {} healthy twin calibration runs at {} % false alarms: {prices:.4?}",
+                    method::MEKF_SURROGATE_AUGMENTED_PRICED,
+                    healthy.len(),
+                    100.0 * priced::FALSE_ALARM
+                ));
+            }
+            prices
+        }
+        None => None,
+    };
     let mut test_sets = BTreeMap::new();
     let mut predictions = Vec::new();
     let mut timing = Vec::new();
@@ -149,18 +180,23 @@ pub(crate) fn evaluate_all(
             )?;
             bar.finish_and_clear();
             let secs = mean_seconds(&verdicts);
-            let (pairs, rows) = bank_predictions(
-                set,
-                name,
-                labels,
-                &names,
-                m,
-                c.twin.dt,
-                trajectories,
-                &verdicts,
-            );
-            let mut metrics = metrics_from_pairs(&pairs, labels.len(), secs);
-            count_flags(&mut metrics, &rows);
+            // Counts, confusion and numerical flags of verdicts reported as `method`.
+            let scored = |method: &str, verdicts: &[crate::evaluate::BankVerdict]| {
+                let (pairs, rows) = bank_predictions(
+                    set,
+                    method,
+                    labels,
+                    &names,
+                    m,
+                    c.twin.dt,
+                    trajectories,
+                    verdicts,
+                );
+                let mut metrics = metrics_from_pairs(&pairs, labels.len(), secs);
+                count_flags(&mut metrics, &rows);
+                (metrics, rows)
+            };
+            let (mut metrics, rows) = scored(name, &verdicts);
             metrics.extra.onset = Some(onset_stats(&rows));
             metrics.extra.protocols = Some(protocol_counts(&cfg, trajectories, &verdicts, m));
             // The online bank starts its stuck observers at the alarm (never at a known onset).
@@ -183,6 +219,12 @@ pub(crate) fn evaluate_all(
                 trajectories: trajectories.len(),
             });
             predictions.extend(rows);
+            if let (Some(prices), true) = (&prices, name == method::MEKF_SURROGATE_AUGMENTED) {
+                let priced_name = method::MEKF_SURROGATE_AUGMENTED_PRICED;
+                let (metrics, rows) = scored(priced_name, &priced::priced(&verdicts, prices));
+                methods.insert(priced_name.to_string(), metrics);
+                predictions.extend(rows);
+            }
             // Figures: the standard bank's observers on the real runs, the augmented bank's
             // detector on the real and the twin test runs (drop policy only).
             let observers_here = name == method::MEKF_SURROGATE && set.starts_with("real");

@@ -19,6 +19,7 @@ pub mod models;
 mod pipeline;
 pub mod pool;
 mod prepare;
+mod priced;
 pub mod report;
 pub mod results;
 pub mod runner;

@@ -16,6 +16,7 @@ pub(crate) fn method_name(m: &str) -> String {
         method::MEKF_SURROGATE => "paper's bank (surrogate)".into(),
         method::MEKF_SURROGATE_KNOWN_ONSET => "paper's bank, known onset".into(),
         method::MEKF_SURROGATE_AUGMENTED => "augmented bank".into(),
+        method::MEKF_SURROGATE_AUGMENTED_PRICED => "augmented bank, offsets priced".into(),
         method::MEKF_PHYSICS => "physics-twin bank".into(),
         method::LSTM_CLASSIFIER => "LSTM classifier".into(),
         TWIN_GENERATION => "twin generation".into(),
@@ -80,6 +81,7 @@ pub(crate) fn method_colour(m: &str, fallback: usize) -> RGBColor {
         method::MEKF_PHYSICS => PALETTE[1],
         method::LSTM_CLASSIFIER => PALETTE[2],
         method::MEKF_SURROGATE_AUGMENTED => PALETTE[4],
+        method::MEKF_SURROGATE_AUGMENTED_PRICED => PALETTE[6],
         method::MEKF_SURROGATE_KNOWN_ONSET => PALETTE[9],
         TWIN_GENERATION => PALETTE[3],
         _ => colour(5 + fallback),
@@ -92,6 +94,7 @@ pub(crate) fn method_order<'a>(names: impl IntoIterator<Item = &'a String>) -> V
         method::MEKF_SURROGATE,
         method::MEKF_SURROGATE_KNOWN_ONSET,
         method::MEKF_SURROGATE_AUGMENTED,
+        method::MEKF_SURROGATE_AUGMENTED_PRICED,
         method::MEKF_PHYSICS,
         method::LSTM_CLASSIFIER,
     ];

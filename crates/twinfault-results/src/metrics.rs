@@ -21,6 +21,9 @@ pub mod method {
     pub const MEKF_SURROGATE_KNOWN_ONSET: &str = "mekf_surrogate_known_onset";
     /// The same bank with the stuck angle as an extra filter state (no onset estimate).
     pub const MEKF_SURROGATE_AUGMENTED: &str = "mekf_surrogate_augmented";
+    /// The augmented bank decided with a price on its offset observers' freedom, calibrated on
+    /// healthy twin runs (only where the bank has offset observers).
+    pub const MEKF_SURROGATE_AUGMENTED_PRICED: &str = "mekf_surrogate_augmented_priced";
     /// The bank driven by the rapier twin itself.
     pub const MEKF_PHYSICS: &str = "mekf_physics";
     /// The LSTM-only classifier baseline.
