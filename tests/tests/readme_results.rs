@@ -176,7 +176,11 @@ fn nine_class_table_matches_its_runs() {
     let rows = table(&readme, "| method (nine classes)");
     let keys = [
         ("paper's bank", "mekf_surrogate"),
-        ("augmented bank", "mekf_surrogate_augmented"),
+        ("augmented bank +", "mekf_surrogate_augmented"),
+        (
+            "augmented bank, offsets priced",
+            "mekf_surrogate_augmented_priced",
+        ),
         ("LSTM classifier", "lstm_classifier"),
     ];
     assert_eq!(rows.len(), keys.len(), "one row per method");
