@@ -10,10 +10,12 @@ use twinfault_experiments::ExperimentConfig;
 use twinfault_experiments::datasets::{import_recordings, tested_runs};
 use twinfault_experiments::servo_fit::fit_servo;
 
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
 fn config(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../experiments")
-        .join(name)
+    repo().join("experiments").join(name)
 }
 
 /// The deadband grid the fold configurations name in their header.
@@ -112,7 +114,7 @@ fn each_fold_carries_the_values_fitted_on_the_other() {
 /// Pooling a results folder with itself is refused: its real runs would count twice.
 #[test]
 fn pooling_overlapping_folds_is_refused() {
-    let smoke = config("../results/smoke");
+    let smoke = repo().join("results/smoke");
     let err = twinfault_experiments::pool::pool(&[smoke.clone(), smoke])
         .unwrap_err()
         .to_string();
@@ -123,7 +125,7 @@ fn pooling_overlapping_folds_is_refused() {
 /// The committed pooled result is the pool of the committed folds.
 #[test]
 fn the_committed_pool_is_the_pool_of_the_committed_folds() {
-    let results = config("../results");
+    let results = repo().join("results");
     let folds = [0, 1].map(|f| results.join(format!("nine_class_fold{f}")));
     let pooled = twinfault_experiments::pool::pool(&folds).unwrap();
     let committed: twinfault_experiments::pool::Pooled = serde_json::from_str(

@@ -113,8 +113,10 @@ pub(crate) fn evaluate_all(
     sets.retain(|(name, _, _)| keep_set(name));
 
     let surrogate = SurrogateModel::new(prepared.surrogate.to_step::<f32>());
-    // The augmented bank's offset observers priced on the healthy twin calibration runs.
-    let prices = match &prepared.bank.augmented {
+    // The augmented bank's offset observers priced on the healthy twin calibration runs (a
+    // bank without offset observers has no price and runs nothing here).
+    let with_offsets = |aug: &&BankConfig| aug.modes.iter().any(|m| m.offset_input().is_some());
+    let prices = match prepared.bank.augmented.as_ref().filter(with_offsets) {
         Some(aug) => {
             let healthy: Vec<&Trajectory> = splits
                 .calibration

@@ -35,6 +35,7 @@ pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
     let mut count = 0usize;
     let mut example = FidelityTrace::default();
     let mut sag_points = Vec::new();
+    let gravity = Vector3::new(0.0, 0.0, -exp.config.twin.gravity);
     for (r, tr) in healthy.iter().enumerate() {
         let pos = replay(&exp.robot, &twin, &tr.cmd, tr.pos_at(0));
         let steps = tr.steps();
@@ -64,7 +65,6 @@ pub fn fidelity(exp: &Experiment, real: &Dataset) -> Fidelity {
                 .collect(),
             xyz_rmse_mm: (xs / steps as f64).sqrt() * 1e3,
         });
-        let gravity = Vector3::new(0.0, 0.0, -exp.config.twin.gravity);
         for k in settled_move_ends(tr, m, exp.config.twin.dt) {
             let tau = exp.robot.gravity_torques(tr.cmd_at(k), &gravity);
             for j in 0..m {
@@ -216,9 +216,6 @@ fn sag_row(motor: usize, points: &[SagPoint]) -> Option<SagRow> {
     })
 }
 
-/// The steady-state-error runs of `motor` in `real`, measured and replayed with an offset per
-/// movement drawn from the twin's `faults.offset_units` (seeded by the experiment's seed and the
-/// run's id). `None` when `real` has no such run.
 /// The steady-state-error fault of motor `j` (0-based) replayed on the commands of `tr`: an
 /// offset per movement drawn from `twin.faults.offset_units` (seeded by `seed` and the run's
 /// id). Returns |position − command| of motor `j` at every settled move end (degrees), measured
@@ -261,6 +258,9 @@ pub fn offset_end_errors(
         .unzip()
 }
 
+/// The steady-state-error runs of `motor` in `real`, measured and replayed with an offset per
+/// movement drawn from the twin's `faults.offset_units` (seeded by the experiment's seed and the
+/// run's id). `None` when `real` has no such run.
 fn plateau_row(
     exp: &Experiment,
     real: &Dataset,

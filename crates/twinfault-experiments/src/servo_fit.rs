@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Trajectory};
 use twinfault_results::csv_text;
-use twinfault_twin::replay;
+use twinfault_twin::{FaultConfig, replay};
 
 use crate::config::Experiment;
 use crate::datasets::tested_runs;
@@ -65,12 +65,13 @@ pub struct ServoFit {
     pub offset: Option<OffsetFit>,
 }
 
-/// Factors on `twin.faults.offset_units` that [`fit_servo`] tries.
+/// Factors on the group's steady-state-error magnitude (`FaultConfig::default().offset_units`,
+/// ±U(10, 50) servo units) that [`fit_servo`] tries.
 pub const OFFSET_SCALES: [f64; 9] = [0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0];
 
 /// The steady-state-error fault's magnitude fitted on the held-out runs with that fault: their
 /// commands replayed in the twin (servo of [`ServoFit::best_end`]) with an offset per movement
-/// drawn from `twin.faults.offset_units` times each of [`OFFSET_SCALES`], the faulty motor's
+/// drawn from the group's magnitude times each of [`OFFSET_SCALES`], the faulty motor's
 /// median |position − command| at the ends of moves compared with the measured one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OffsetFit {
@@ -82,7 +83,7 @@ pub struct OffsetFit {
     pub twin_median_abs_deg: Vec<f64>,
     /// Index of the closest scale.
     pub best: usize,
-    /// `twin.faults.offset_units` times the closest scale (servo units).
+    /// The group's magnitude times the closest scale (servo units), for `twin.faults.offset_units`.
     pub offset_units: [f64; 2],
 }
 
@@ -265,17 +266,28 @@ fn fit_offset(
     let mut twin = replay_config(&exp.config.twin);
     twin.servo.delay_s = servo.delay_s;
     twin.servo.deadband_deg = servo.deadband_deg;
-    let base = twin.faults.offset_units;
-    let mut real_median = f64::NAN;
+    // Factors on the group's generator (not on the configuration's own value, which may
+    // already hold an earlier fit).
+    let base = FaultConfig::default().offset_units;
+    // The faulty motor's measured end-of-move errors (the same for every scale).
+    let dt = exp.config.twin.dt;
+    let real: Vec<f64> = faulty
+        .iter()
+        .flat_map(|&(tr, j)| {
+            end_of_move_errors(tr, &tr.pos, tr.n_joints, exp.diagnosed(), dt)
+                .into_iter()
+                .map(move |e| e[j])
+        })
+        .collect();
+    let real_median = median_abs(&real);
     let twin_median: Vec<f64> = OFFSET_SCALES
         .iter()
         .map(|&scale| {
             twin.faults.offset_units = [base[0] * scale, base[1] * scale];
-            let (real, replayed): (Vec<Vec<f64>>, Vec<Vec<f64>>) = faulty
+            let replayed: Vec<Vec<f64>> = faulty
                 .par_iter()
-                .map(|&(tr, j)| offset_end_errors(exp, &twin, tr, j, exp.config.seed))
-                .unzip();
-            real_median = median_abs(&real.concat());
+                .map(|&(tr, j)| offset_end_errors(exp, &twin, tr, j, exp.config.seed).1)
+                .collect();
             median_abs(&replayed.concat())
         })
         .collect();

@@ -3,7 +3,9 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use twinfault_results::{Metrics, Traces, files, parse_predictions_csv, parse_timing_csv};
+use twinfault_results::{
+    Fidelity, Metrics, Traces, files, parse_predictions_csv, parse_timing_csv,
+};
 
 use crate::error::PlotError;
 use crate::figures::{accuracy, confusion, onset, residuals, sag, series, sweep, timing};
@@ -82,11 +84,7 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         Some(text) => Some(parse_timing_csv(&text, &timing_path)?),
         None => None,
     };
-    let traces_path = dir.join(files::TRACES);
-    let traces: Option<Traces> = match read_optional(&traces_path)? {
-        Some(text) => Some(parse_json(&text, &traces_path)?),
-        None => None,
-    };
+    let traces = read_traces(dir)?;
 
     let out = dir.join(files::FIGURES);
     let mut written = Vec::new();
@@ -141,8 +139,9 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
             keep(series::free_run(&out, f, &name)?);
         }
         if let Some(f) = &tr.fidelity {
-            keep(series::fidelity(&out, f)?);
-            keep(sag::sag(&out, &f.sag, &f.sag_points)?);
+            for figure in fidelity_figures(&out, f)? {
+                keep(Some(figure));
+            }
         }
         // Accuracy against noise; a seed study's spread is a table in report.md.
         let noise: Vec<_> = tr
@@ -158,23 +157,34 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     Ok(written)
 }
 
+/// `traces.json` of `dir`, if there is one.
+fn read_traces(dir: &Path) -> Result<Option<Traces>, PlotError> {
+    let path = dir.join(files::TRACES);
+    match read_optional(&path)? {
+        Some(text) => Ok(Some(parse_json(&text, &path)?)),
+        None => Ok(None),
+    }
+}
+
+/// `fidelity.png` and `sag.png` of a fidelity measurement.
+fn fidelity_figures(out: &Path, f: &Fidelity) -> Result<Vec<PathBuf>, PlotError> {
+    let mut written: Vec<PathBuf> = series::fidelity(out, f)?.into_iter().collect();
+    written.extend(sag::sag(out, &f.sag, &f.sag_points)?);
+    Ok(written)
+}
+
 /// The figures of a fidelity measurement alone (`twinfault fidelity`'s folder: `traces.json`
-/// with its `fidelity`, no `metrics.json`): `fidelity.png` and `sag.png`. Nothing when the traces hold no
-/// fidelity.
+/// with its `fidelity`, no `metrics.json`): `fidelity.png` and `sag.png`. Nothing when the
+/// traces hold no fidelity.
 pub fn plot_fidelity(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
-    let traces_path = dir.join(files::TRACES);
-    let Some(text) = read_optional(&traces_path)? else {
+    let Some(traces) = read_traces(dir)? else {
         return Err(PlotError::Missing {
-            path: traces_path,
+            path: dir.join(files::TRACES),
             needed_for: "the fidelity figures",
         });
     };
-    let traces: Traces = parse_json(&text, &traces_path)?;
-    let out = dir.join(files::FIGURES);
-    let mut written = Vec::new();
-    if let Some(f) = &traces.fidelity {
-        written.extend(series::fidelity(&out, f)?);
-        written.extend(sag::sag(&out, &f.sag, &f.sag_points)?);
+    match &traces.fidelity {
+        Some(f) => fidelity_figures(&dir.join(files::FIGURES), f),
+        None => Ok(Vec::new()),
     }
-    Ok(written)
 }
