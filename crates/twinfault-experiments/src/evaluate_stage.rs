@@ -499,8 +499,9 @@ pub(crate) fn evaluate_all(
     })
 }
 
-/// Correct decisions of a bank's verdicts under both decision protocols (detect-then-isolate
-/// with the calibrated level, and the lowest score over all observers), and the kept one.
+/// Correct decisions of a bank's verdicts under each decision protocol (detect-then-isolate
+/// with the calibrated level, the lowest score over all observers, and for a bank with prices
+/// the lowest priced score), and the kept one.
 fn protocol_counts(
     cfg: &BankConfig,
     trajectories: &[&Trajectory],
@@ -522,6 +523,7 @@ fn protocol_counts(
     ProtocolCounts {
         detect_then_isolate: count(DecisionRule::Threshold),
         argmin_all: count(DecisionRule::ArgminAll),
+        priced_argmin: (!cfg.prices.is_empty()).then(|| count(DecisionRule::PricedArgmin)),
         n: trajectories.len(),
         kept: cfg.decision,
     }

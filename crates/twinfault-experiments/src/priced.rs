@@ -6,51 +6,28 @@
 //! observer then wins over the nominal one in at most 1 % of the runs, and a fault has to beat
 //! the nominal observer by more than healthy runs do. The other observers carry no price.
 
-use twinfault_filter::Mode;
+use twinfault_filter::{Mode, log_score_prices, priced_argmin};
 
 use crate::evaluate::BankVerdict;
-use crate::results::stats::quantile;
 
 /// The false-alarm level of the price, per offset observer, on healthy twin runs.
 pub(crate) const FALSE_ALARM: f64 = 0.01;
 
 /// Per observer of `modes`, its price: for an offset observer the `1 − FALSE_ALARM` quantile of
 /// `ln(score_nominal / score_observer)` over the healthy runs' scores `healthy` (at least 0), 0
-/// for the others. `None` without an offset observer, a nominal one or a healthy run.
+/// for the others ([`log_score_prices`]). `None` without an offset observer, a nominal one or a
+/// healthy run.
 pub(crate) fn offset_prices(modes: &[Mode], healthy: &[&[f64]]) -> Option<Vec<f64>> {
-    let nominal = modes.iter().position(|m| *m == Mode::Nominal)?;
     if healthy.is_empty() || !modes.iter().any(|m| m.offset_input().is_some()) {
         return None;
     }
-    let prices = modes
-        .iter()
-        .enumerate()
-        .map(|(i, mode)| {
-            if mode.offset_input().is_none() {
-                return 0.0;
-            }
-            let ratios: Vec<f64> = healthy
-                .iter()
-                .map(|s| (s[nominal] / s[i]).ln())
-                .filter(|r| r.is_finite())
-                .collect();
-            quantile(&ratios, 1.0 - FALSE_ALARM).unwrap_or(0.0).max(0.0)
-        })
-        .collect();
-    Some(prices)
+    log_score_prices(modes, healthy, FALSE_ALARM, |m| m.offset_input().is_some()).ok()
 }
 
 /// The observer with the lowest priced log score `ln score_i + price_i`, among those with a
 /// finite positive score (`None` when there is none).
 pub(crate) fn priced_choice(score: &[f64], prices: &[f64]) -> Option<usize> {
-    score
-        .iter()
-        .zip(prices)
-        .enumerate()
-        .filter(|(_, (s, _))| s.is_finite() && **s > 0.0)
-        .map(|(i, (s, p))| (i, s.ln() + p))
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .map(|(i, _)| i)
+    priced_argmin(score, prices)
 }
 
 /// The prices of a bank from its verdicts on healthy runs (see [`offset_prices`]).

@@ -271,26 +271,35 @@ fn detection_table(s: &mut String, m: &crate::results::TestSetMetrics) {
     }
     let _ = writeln!(
         s,
-        "| method | faulty runs alarmed | healthy runs alarmed | median detection delay | faulty runs dated | median onset error | detect-then-isolate | lowest score over all | kept |"
+        "| method | faulty runs alarmed | healthy runs alarmed | median detection delay | faulty runs dated | median onset error | detect-then-isolate | lowest score over all | lowest priced score | kept |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
     for (name, o, protocols) in rows {
-        let (dti, argmin, n, kept) = match protocols {
+        let (dti, argmin, priced, n, kept) = match protocols {
             Some(p) => (
                 p.detect_then_isolate.to_string(),
                 p.argmin_all.to_string(),
+                p.priced_argmin
+                    .map_or("–".to_string(), |c| format!("{c}/{}", p.n)),
                 p.n.to_string(),
                 match p.kept {
                     DecisionRule::Threshold => "detect-then-isolate".to_string(),
                     DecisionRule::ArgminAll => "lowest score".to_string(),
+                    DecisionRule::PricedArgmin => "lowest priced score".to_string(),
                     other => serialized_name(&other),
                 },
             ),
-            None => ("–".into(), "–".into(), "–".into(), String::new()),
+            None => (
+                "–".into(),
+                "–".into(),
+                "–".into(),
+                "–".into(),
+                String::new(),
+            ),
         };
         let _ = writeln!(
             s,
-            "| {name} | {}/{} | {}/{} | {} | {}/{} | {} | {dti}/{n} | {argmin}/{n} | {kept} |",
+            "| {name} | {}/{} | {}/{} | {} | {}/{} | {} | {dti}/{n} | {argmin}/{n} | {priced} | {kept} |",
             o.detected,
             o.faulty,
             o.healthy_alarms,

@@ -138,6 +138,45 @@ pub fn threshold_for_false_alarm_rate(healthy: &[f64], rate: f64) -> Result<f64,
     empirical_quantile(healthy, 1.0 - rate)
 }
 
+/// Per observer of `modes`, the price [`DecisionRule::PricedArgmin`](crate::DecisionRule) adds
+/// to its log score: for each observer that `priced` accepts, the `(1 − rate)` quantile over the
+/// healthy runs' scores `healthy` (one score per observer and run) of the log ratio
+/// `ln(score_nominal / score_observer)` by which it beat the nominal observer there, at least 0;
+/// 0 for the others. Once priced, such an observer wins over the nominal one on at most a
+/// fraction `rate` of those runs. Runs where either score is not finite and positive are left
+/// out of that observer's sample; an observer with no such run gets price 0. Fails without a
+/// nominal mode, or for a `rate` outside (0, 1).
+pub fn log_score_prices(
+    modes: &[crate::Mode],
+    healthy: &[&[f64]],
+    rate: f64,
+    priced: impl Fn(crate::Mode) -> bool,
+) -> Result<Vec<f64>, FilterError> {
+    let nominal = modes
+        .iter()
+        .position(|m| *m == crate::Mode::Nominal)
+        .ok_or_else(|| FilterError::config("modes", "prices need a \"nominal\" observer"))?;
+    let usable = |s: f64| s.is_finite() && s > 0.0;
+    modes
+        .iter()
+        .enumerate()
+        .map(|(i, &mode)| {
+            if i == nominal || !priced(mode) {
+                return Ok(0.0);
+            }
+            let ratios: Vec<f64> = healthy
+                .iter()
+                .filter(|s| usable(s[nominal]) && usable(s[i]))
+                .map(|s| (s[nominal] / s[i]).ln())
+                .collect();
+            if ratios.is_empty() {
+                return Ok(0.0);
+            }
+            Ok(threshold_for_false_alarm_rate(&ratios, rate)?.max(0.0))
+        })
+        .collect()
+}
+
 /// Calibrates the detector on the nominal-observer statistics of healthy validation
 /// trajectories (from [`ObserverBank::nominal_statistics`](crate::ObserverBank::nominal_statistics)
 /// or [`Diagnosis::nominal`](crate::Diagnosis::nominal)).

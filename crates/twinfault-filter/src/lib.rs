@@ -97,9 +97,11 @@ mod profile;
 pub use bank::{
     AugmentedConfig, BankConfig, DecisionRule, Diagnosis, IsolationConfig, NominalStatistics,
     ObserverBank, OffsetRestart, OnsetSource, ScoreConfig, Trace, ValidatedBankConfig,
+    priced_argmin,
 };
 pub use calibrate::{
-    Calibration, CalibrationConfig, calibrate, empirical_quantile, threshold_for_false_alarm_rate,
+    Calibration, CalibrationConfig, calibrate, empirical_quantile, log_score_prices,
+    threshold_for_false_alarm_rate,
 };
 pub use detect::{Detection, DetectionConfig, DetectionStatistic, ResidualDetector};
 pub use ekf::{Covariance, Ekf, EkfConfig, EkfCore, NoiseMatrices, StepStats};

@@ -446,38 +446,56 @@ fn paper_protocol_with_a_likelihood_change_point_onset() {
     }
 }
 
-#[test]
-fn per_observer_change_points_date_each_hypothesis_on_its_own_evidence() {
-    // The same bank, but each stuck observer holds from its own motor's change point: the
-    // onset is estimated under each hypothesis before they are compared.
+/// The paper's bank with each stuck observer dated on its own (`source`) against the same bank
+/// dated by `against`, over the test runs: (right decisions, runs whose holds differ, runs).
+/// Asserts on every run that the nominal observer and the detection do not depend on the
+/// onsets, and that the best stuck observer holds the last command before its own onset.
+fn own_onsets_against(source: OnsetSource, against: OnsetSource) -> (usize, usize, usize) {
     let mut cfg = base_config(BankConfig::standard_modes(3), vec![HoldValue::Command; 3]);
-    cfg.onset = OnsetSource::PerObserverChangePoint;
+    cfg.onset = source;
     cfg.detection.statistic = DetectionStatistic::TrajectoryRmse;
     let cal = calibrate_on_healthy(&cfg);
     cal.apply(&mut cfg.detection).unwrap();
     let mut bank = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
-    let mut common_cfg = cfg.clone();
-    common_cfg.onset = OnsetSource::LikelihoodChangePoint;
-    let mut common = ObserverBank::new(ServoArm::new(true), &common_cfg).unwrap();
+    let mut other_cfg = cfg.clone();
+    other_cfg.onset = against;
+    let mut other = ObserverBank::new(ServoArm::new(true), &other_cfg).unwrap();
     let (mut correct, mut differs) = (0, 0);
     for t in &fixture().test {
         let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
-        let c = common.diagnose(&t.x0, &t.u, &t.z).unwrap();
-        // The nominal observer and the detection do not depend on the onsets.
+        let c = other.diagnose(&t.x0, &t.u, &t.z).unwrap();
         assert_eq!(d.rmse[0].to_bits(), c.rmse[0].to_bits());
         assert_eq!(d.detected, c.detected);
-        // Each stuck observer holds the last command before its own onset; the one with the
-        // strongest evidence (the common onset's observer) agrees with the common bank.
         let onset = d.onset_estimate.expect("every run gets an onset");
         let best = d.best_stuck.expect("stuck observers");
-        let j = best - 1;
-        assert_eq!(d.hold_values[best], Some(t.u[onset.max(1) - 1][j]));
-        let holds: Vec<Option<f64>> = d.hold_values.clone();
-        differs += usize::from(holds != c.hold_values);
+        assert_eq!(d.hold_values[best], Some(t.u[onset.max(1) - 1][best - 1]));
+        differs += usize::from(d.hold_values != c.hold_values);
         correct += usize::from(d.predicted == truth_index(&d.modes, t.stuck));
     }
-    let n = fixture().test.len();
-    println!("per-observer onsets: {correct}/{n}, holds differ from the common onset in {differs}");
-    assert!(differs > 0, "some hypotheses are dated differently");
-    assert!(correct as f64 >= 0.85 * n as f64, "{correct}/{n}");
+    (correct, differs, fixture().test.len())
+}
+
+#[test]
+fn per_observer_onsets_date_each_hypothesis_on_its_own_evidence() {
+    // Each stuck observer holds from its own motor's change point (the onset is estimated under
+    // each hypothesis before they are compared), or the command, within that change point's
+    // movement, closest to the stuck angle its motor's onset observer estimated.
+    for (source, against) in [
+        (
+            OnsetSource::PerObserverChangePoint,
+            OnsetSource::LikelihoodChangePoint,
+        ),
+        (
+            OnsetSource::StuckAngleMatch,
+            OnsetSource::PerObserverChangePoint,
+        ),
+    ] {
+        let (correct, differs, n) = own_onsets_against(source, against);
+        println!("{source:?}: {correct}/{n}, holds differ from {against:?} in {differs}");
+        assert!(differs > 0, "{source:?} dates some hypotheses differently");
+        assert!(
+            correct as f64 >= 0.85 * n as f64,
+            "{source:?}: {correct}/{n}"
+        );
+    }
 }

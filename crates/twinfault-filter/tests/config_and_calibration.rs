@@ -5,9 +5,9 @@ mod common;
 
 use common::{ServoArm, randn, rng};
 use twinfault_filter::{
-    BankConfig, CalibrationConfig, Covariance, DetectionConfig, DetectionStatistic, EkfConfig,
-    FilterError, HoldValue, Mode, NominalStatistics, ObserverBank, OnlineBank, calibrate,
-    empirical_quantile, threshold_for_false_alarm_rate,
+    BankConfig, CalibrationConfig, Covariance, DecisionRule, DetectionConfig, DetectionStatistic,
+    EkfConfig, FilterError, HoldValue, Mode, NominalStatistics, ObserverBank, OnlineBank,
+    calibrate, empirical_quantile, log_score_prices, priced_argmin, threshold_for_false_alarm_rate,
 };
 
 fn dims() -> twinfault_filter::ModelDims {
@@ -304,6 +304,78 @@ fn calibrated_threshold_has_the_target_false_alarm_rate() {
     let fresh = (0..20_000).filter(|_| randn(&mut g) > t).count() as f64 / 20_000.0;
     println!("fresh false-alarm rate {fresh:.4}");
     assert!((fresh - 0.01).abs() < 0.003);
+}
+
+#[test]
+fn prices_are_the_healthy_runs_quantile_of_each_fault_observers_log_win() {
+    let modes = [
+        Mode::Nominal,
+        Mode::Stuck { input: 0 },
+        Mode::OffsetAugmented { input: 0 },
+    ];
+    // 101 healthy runs: the stuck observer loses to the nominal one in every run, the offset
+    // observer wins by a log ratio of 0, 0.01, …, 1.0 (one run unusable for it: a NaN score).
+    let mut runs: Vec<[f64; 3]> = (0..=100)
+        .map(|i| [1.0, 3.0, (-(i as f64) / 100.0).exp()])
+        .collect();
+    runs.push([1.0, 3.0, f64::NAN]);
+    let healthy: Vec<&[f64]> = runs.iter().map(|r| &r[..]).collect();
+    let prices = log_score_prices(&modes, &healthy, 0.01, |m| m.is_fault()).unwrap();
+    assert_eq!(prices[..2], [0.0, 0.0], "never winning costs nothing");
+    assert!((prices[2] - 0.99).abs() < 1e-12, "{prices:?}");
+    // Only the observers asked for are priced.
+    let offset_only = log_score_prices(&modes, &healthy, 0.01, |m| m.offset_input().is_some());
+    assert_eq!(offset_only.unwrap(), prices);
+    let none = log_score_prices(&modes, &healthy, 0.01, |_| false).unwrap();
+    assert_eq!(none, [0.0; 3]);
+    // A win by e^0.5 stays healthy once priced, one by e^2 does not; unpriced the offset
+    // observer takes both.
+    assert_eq!(
+        priced_argmin(&[1.0, 3.0, (-0.5f64).exp()], &prices),
+        Some(0)
+    );
+    assert_eq!(
+        priced_argmin(&[1.0, 3.0, (-2.0f64).exp()], &prices),
+        Some(2)
+    );
+    assert_eq!(priced_argmin(&[1.0, 3.0, (-0.5f64).exp()], &[]), Some(2));
+    assert_eq!(
+        priced_argmin(&[f64::NAN, 0.0, f64::INFINITY], &prices),
+        None
+    );
+    // Without a nominal observer there is nothing to price against.
+    assert!(log_score_prices(&modes[1..], &healthy, 0.01, |_| true).is_err());
+    assert!(log_score_prices(&modes, &healthy, 1.5, |_| true).is_err());
+}
+
+#[test]
+fn prices_are_checked_against_the_observers() {
+    let d = dims();
+    let with = |prices: Vec<f64>, decision: DecisionRule| {
+        let c = BankConfig {
+            prices,
+            decision,
+            ..BankConfig::default()
+        };
+        c.check(d).map(|_| ())
+    };
+    // The default bank has a nominal and one stuck observer per input.
+    let n = 1 + d.input;
+    assert!(with(vec![0.1; n], DecisionRule::PricedArgmin).is_ok());
+    assert_eq!(
+        field_of(with(vec![0.1; n + 1], DecisionRule::PricedArgmin)),
+        "prices"
+    );
+    let mut negative = vec![0.1; n];
+    negative[1] = -0.1;
+    assert_eq!(
+        field_of(with(negative, DecisionRule::ArgminAll)),
+        "prices[1]"
+    );
+    assert_eq!(
+        field_of(with(Vec::new(), DecisionRule::PricedArgmin)),
+        "prices"
+    );
 }
 
 #[test]

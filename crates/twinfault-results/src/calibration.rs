@@ -50,6 +50,10 @@ pub enum Protocol {
     DetectThenIsolate,
     /// The lowest score over all observers, the nominal one included.
     ArgminAll,
+    /// The lowest priced log score over all observers: each fault observer's log score plus a
+    /// price, the `(1 − false-alarm rate)` quantile of its log win over the nominal observer on
+    /// healthy calibration runs.
+    PricedArgmin,
 }
 
 impl Protocol {
@@ -58,6 +62,7 @@ impl Protocol {
         match self {
             Protocol::DetectThenIsolate => DecisionRule::Threshold,
             Protocol::ArgminAll => DecisionRule::ArgminAll,
+            Protocol::PricedArgmin => DecisionRule::PricedArgmin,
         }
     }
 }
@@ -92,7 +97,8 @@ pub struct SelectionRow {
     pub correct: usize,
     /// Calibration runs scored.
     pub n: usize,
-    /// Out-of-fold alarms on healthy runs (detect-then-isolate only).
+    /// Out-of-fold alarms on healthy runs (detect-then-isolate), or healthy runs given to a fault
+    /// observer (the priced lowest score; 0 for the unpriced one).
     pub healthy_alarms: usize,
     /// Healthy runs scored.
     pub healthy: usize,

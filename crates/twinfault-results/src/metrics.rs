@@ -155,6 +155,9 @@ pub struct ProtocolCounts {
     pub detect_then_isolate: usize,
     /// The lowest score over all observers.
     pub argmin_all: usize,
+    /// The lowest priced log score over all observers, for a bank with prices.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub priced_argmin: Option<usize>,
     /// Trajectories.
     pub n: usize,
     /// The bank's decision rule.

@@ -205,7 +205,7 @@ impl ExperimentConfig {
             (path, "bank.change_point_onset_grid"),
             &b.change_point_onset_grid,
             |o| o.uses_onset_observers(),
-            "\"likelihood_change_point\" and/or \"per_observer_change_point\"",
+            "\"likelihood_change_point\", \"per_observer_change_point\" and/or \"stuck_angle_match\"",
         )?;
         grid(
             (path, "bank.trim_grid"),

@@ -210,8 +210,8 @@ pub struct BankSection {
     /// (default: `true`).
     pub hold_from_estimate: bool,
     /// Choose the process-noise factors (from `q_scale_grid` × `q_xyz_scale_grid`), the trim
-    /// and the decision protocol (detect-then-isolate, or the lowest score over all observers)
-    /// on the twin calibration split, by cross-validation (see `crate::selection`)
+    /// and the decision protocol (detect-then-isolate, the lowest priced score, or the lowest
+    /// score over all observers) on the twin calibration split, by cross-validation (see `crate::selection`)
     /// (default: `true`).
     pub select_on_twin: bool,
     /// Candidate factors on the estimated `Q` of the joint states for `select_on_twin`
@@ -235,8 +235,9 @@ pub struct BankSection {
     /// (default: `[0.0]`).
     pub change_point_drift_grid: Vec<f64>,
     /// Candidate onsets of the paper's bank: `"likelihood_change_point"` (one onset, from the
-    /// onset observer with the largest evidence) and/or `"per_observer_change_point"` (each
-    /// stuck observer from its own motor's) (default: `["likelihood_change_point"]`).
+    /// onset observer with the largest evidence), `"per_observer_change_point"` (each stuck
+    /// observer from its own motor's) and/or `"stuck_angle_match"` (each from the command its
+    /// own motor's onset observer's stuck angle matches) (default: `["likelihood_change_point"]`).
     pub change_point_onset_grid: Vec<twinfault_filter::OnsetSource>,
     /// The onset the known-onset variant of the paper's bank holds healthy runs from, which have
     /// no fault onset (faulty runs use their own); the research group's protocol freezes the

@@ -55,7 +55,8 @@ pub(super) fn judge(
 ) -> (f64, bool, bool) {
     let truth = observer_of(d, label, m);
     match protocol {
-        Protocol::ArgminAll => {
+        // The priced protocol is judged on the priced scores its caller passes.
+        Protocol::ArgminAll | Protocol::PricedArgmin => {
             let margin = truth.map_or(f64::NEG_INFINITY, |t| log_margin(score, t, |_| true));
             let chosen = d.decide_scored(score, DecisionRule::ArgminAll);
             let correct = mode_label(d.modes[chosen], m) == label;
@@ -122,18 +123,27 @@ pub(super) fn best_of(criteria: &[(f64, f64)]) -> usize {
 pub(super) fn keep(rows: &[SelectionRow], criteria: &[(f64, f64)]) -> usize {
     let best = best_of(criteria);
     let bar = criteria[best].0 - criteria[best].1;
-    // One onset for every stuck observer is simpler than one each.
+    // One onset for every stuck observer is simpler than one each, and one each from the change
+    // points simpler than one each matched to the stuck angle.
+    // The protocols whose healthy false-alarm rate the calibration fixes come first: the
+    // detector's level, then the prices; the plain lowest score last.
     let simplest = |r: &SelectionRow| {
         (
-            r.protocol != Protocol::DetectThenIsolate,
+            match r.protocol {
+                Protocol::DetectThenIsolate => 0u8,
+                Protocol::PricedArgmin => 1,
+                Protocol::ArgminAll => 2,
+            },
             [
                 r.q_scale,
                 r.q_xyz_scale,
                 r.trim_fraction,
                 r.change_point_drift.unwrap_or(0.0),
-                f64::from(u8::from(
-                    r.onset == Some(OnsetSource::PerObserverChangePoint),
-                )),
+                match r.onset {
+                    Some(OnsetSource::PerObserverChangePoint) => 1.0,
+                    Some(OnsetSource::StuckAngleMatch) => 2.0,
+                    _ => 0.0,
+                },
             ],
         )
     };

@@ -15,15 +15,21 @@
 //!   observer): a healthy run scores `ln(level / statistic)`; a faulty run the smaller of
 //!   `ln(statistic / level)` (it must be detected) and `ln(best wrong fault score / true fault
 //!   score)` (and isolated);
-//! - *lowest score over all observers*: `ln(best wrong score / true score)`.
+//! - *lowest score over all observers*: `ln(best wrong score / true score)`;
+//! - *lowest priced score*: the same on priced scores, each fault observer's log score plus its
+//!   price, the `(1 − false-alarm rate)` quantile of its log win over the nominal observer on
+//!   the healthy runs of the other folds (`twinfault_filter::log_score_prices`), so that on
+//!   healthy runs a fault observer wins at about the calibrated rate.
 //!
 //! Positive margins are right decisions; the clip keeps a few runs that are decided by a wide
 //! margin from outweighing many narrow ones. Kept is the **simplest candidate within one
-//! standard error** of the best criterion: the detect-then-isolate protocol first (its healthy
-//! false-alarm rate is fixed by the calibration; an argmin over nested models turns every
-//! unmodelled difference into a fault), then the smallest joint-state factor, the smallest
+//! standard error** of the best criterion: the detect-then-isolate protocol first, then the
+//! priced lowest score (the healthy false-alarm rate of both is fixed by the calibration; an
+//! argmin over nested models turns every unmodelled difference into a fault), then the plain
+//! lowest score; then the smallest joint-state factor, the smallest
 //! end-effector factor, the smallest trim, the smallest drift, one onset for all stuck
-//! observers before one each.
+//! observers before one each (from the change points, then matched to the stuck angle). The
+//! kept priced candidate's prices come from every healthy calibration run.
 //!
 //! **The clip `c`** decides how much a confident decision counts against a narrow one: a wide
 //! clip rewards margins beyond what a right decision needs and can prefer confident mistakes to
@@ -38,8 +44,9 @@
 
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
-    BankConfig, Calibration, CalibrationConfig, DetectionStatistic, Diagnosis, DynamicsModel,
-    NominalStatistics, OnsetSource, ScoreConfig, calibrate, threshold_for_false_alarm_rate,
+    BankConfig, Calibration, CalibrationConfig, DetectionStatistic, Diagnosis, DynamicsModel, Mode,
+    NominalStatistics, OnsetSource, ScoreConfig, calibrate, log_score_prices,
+    threshold_for_false_alarm_rate,
 };
 
 use crate::error::ExperimentError;
@@ -121,6 +128,30 @@ pub fn stratified_folds(runs: &[&Trajectory], folds: usize) -> Vec<usize> {
             *rank += 1;
             f
         })
+        .collect()
+}
+
+/// The decision protocols every candidate is scored under.
+const PROTOCOLS: [Protocol; 3] = [
+    Protocol::DetectThenIsolate,
+    Protocol::PricedArgmin,
+    Protocol::ArgminAll,
+];
+
+/// The observers' modes of a bank's diagnoses (all alike; none without a diagnosis).
+fn base_modes(diagnoses: &[Diagnosis]) -> Vec<Mode> {
+    diagnoses
+        .first()
+        .map(|d| d.modes.clone())
+        .unwrap_or_default()
+}
+
+/// `score` with each observer's price on its log score: `score_i · e^price_i`.
+fn priced_scores(score: &[f64], prices: &[f64]) -> Vec<f64> {
+    score
+        .iter()
+        .zip(prices)
+        .map(|(s, p)| if *p == 0.0 { *s } else { s * p.exp() })
         .collect()
 }
 
@@ -260,7 +291,28 @@ where
                 .iter()
                 .map(|d| d.scores_with(&score_cfg))
                 .collect::<Result<Vec<_>, _>>()?;
-            for protocol in [Protocol::DetectThenIsolate, Protocol::ArgminAll] {
+            // The priced scores, each fold's prices from the other folds' healthy runs.
+            let modes = &base_modes(&diagnoses);
+            let mut fold_prices = Vec::with_capacity(ctx.folds);
+            for f in 0..ctx.folds {
+                let sample: Vec<&[f64]> = healthy
+                    .iter()
+                    .filter(|&&i| folds[i] != f)
+                    .map(|&i| &scores[i][..])
+                    .collect();
+                fold_prices.push(log_score_prices(modes, &sample, alpha, |m| m.is_fault())?);
+            }
+            let priced: Vec<Vec<f64>> = scores
+                .iter()
+                .enumerate()
+                .map(|(i, s)| priced_scores(s, &fold_prices[folds[i]]))
+                .collect();
+            for protocol in PROTOCOLS {
+                let scores = if protocol == Protocol::PricedArgmin {
+                    &priced
+                } else {
+                    &scores
+                };
                 let mut margins = Vec::with_capacity(diagnoses.len());
                 let mut right = Vec::with_capacity(diagnoses.len());
                 let mut alarms = 0;
@@ -278,6 +330,10 @@ where
                     );
                     margins.push(margin);
                     right.push(ok);
+                    let alarmed = match protocol {
+                        Protocol::PricedArgmin => !ok,
+                        _ => alarmed,
+                    };
                     alarms += usize::from(alarmed && tr.label == healthy_label);
                 }
                 table.push(SelectionRow {
@@ -293,10 +349,10 @@ where
                     criterion_se: f64::NAN,
                     correct: right.iter().filter(|&&ok| ok).count(),
                     n: diagnoses.len(),
-                    healthy_alarms: if protocol == Protocol::DetectThenIsolate {
-                        alarms
-                    } else {
+                    healthy_alarms: if protocol == Protocol::ArgminAll {
                         0
+                    } else {
+                        alarms
                     },
                     healthy: healthy.len(),
                     within_one_se: false,
@@ -368,6 +424,14 @@ where
     let mut cfg = cfg;
     cfg.score.trim_fraction = row.trim_fraction;
     cfg.decision = row.protocol.rule();
+    if row.protocol == Protocol::PricedArgmin {
+        let scores = healthy
+            .iter()
+            .map(|&i| diagnoses[i].scores_with(&cfg.score))
+            .collect::<Result<Vec<_>, _>>()?;
+        let sample: Vec<&[f64]> = scores.iter().map(|s| &s[..]).collect();
+        cfg.prices = log_score_prices(&base_modes(&diagnoses), &sample, alpha, |m| m.is_fault())?;
+    }
     cfg.detection.statistic = statistic;
     cal.apply(&mut cfg.detection)?;
     Ok((cfg, cal))
@@ -502,5 +566,41 @@ mod tests {
         // Only the runs taken count.
         let c = criteria(&flat, 1.0, |&i| i == 0);
         assert_eq!((c[0].0, c[1].0), (0.5, 0.55));
+    }
+
+    #[test]
+    fn the_priced_protocol_ranks_between_the_detector_and_the_plain_lowest_score() {
+        let flat = vec![(vec![0.5, 0.6], vec![true; 2]); 3];
+        let all = |_: &usize| true;
+        // Alike criteria, the smaller factor on the plain lowest score: the priced one is
+        // simpler, whatever its factor, and the detector simpler still.
+        let rows = vec![
+            row(0.1, Protocol::ArgminAll),
+            row(1.0, Protocol::PricedArgmin),
+            row(10.0, Protocol::PricedArgmin),
+        ];
+        assert_eq!(keep(&rows, &criteria(&flat, 1.0, all)), 1);
+        let rows = vec![
+            row(0.1, Protocol::PricedArgmin),
+            row(1.0, Protocol::ArgminAll),
+            row(10.0, Protocol::DetectThenIsolate),
+        ];
+        assert_eq!(keep(&rows, &criteria(&flat, 1.0, all)), 2);
+    }
+
+    #[test]
+    fn a_price_multiplies_the_score_and_can_turn_the_decision() {
+        // Stuck 0 beats the nominal observer by ln(2/1.8) ≈ 0.105: under a price of 0.2 the
+        // nominal observer wins, as the filter's own priced rule decides.
+        let score = [2.0, 1.8, 4.0];
+        let prices = [0.0, 0.2, 0.2];
+        let priced = priced_scores(&score, &prices);
+        assert_eq!(priced[0], 2.0);
+        assert!((priced[1] - 1.8 * 0.2f64.exp()).abs() < 1e-12);
+        let d = diagnosis(score.to_vec());
+        let (m, ok, _) = judge(&d, &priced, 0, 0, 2, Protocol::PricedArgmin, None, 0.0);
+        assert!(ok && (m - (priced[1] / 2.0).ln()).abs() < 1e-12);
+        assert_eq!(twinfault_filter::priced_argmin(&score, &prices), Some(0));
+        assert_eq!(twinfault_filter::priced_argmin(&score, &[0.0; 3]), Some(1));
     }
 }

@@ -25,12 +25,17 @@ pub enum DecisionRule {
     ArgminAll,
     /// The highest final MMAE probability.
     MaxProbability,
+    /// The lowest priced log score over all observers, `ln score_i + prices[i]` (see
+    /// [`BankConfig::prices`]): an observer that contains the nominal model has to beat it by
+    /// more than its price, which is calibrated on healthy runs, so that its freedom to absorb
+    /// what no mode models does not turn healthy runs into faults.
+    PricedArgmin,
 }
 
 /// Where the plain [`Mode::Stuck`] observers' onset `τ` (the first held step) comes from.
 ///
-/// In TOML: `"detection"`, `"end_of_run"`, `"likelihood_change_point"` or
-/// `"per_observer_change_point"`.
+/// In TOML: `"detection"`, `"end_of_run"`, `"likelihood_change_point"`,
+/// `"per_observer_change_point"` or `"stuck_angle_match"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OnsetSource {
@@ -56,6 +61,16 @@ pub enum OnsetSource {
     /// a wrong motor's strong evidence cannot misdate the right motor's observer. The reported
     /// onset is that of the best-scoring stuck observer.
     PerObserverChangePoint,
+    /// As [`PerObserverChangePoint`](Self::PerObserverChangePoint), but dated by what the
+    /// motor holds: a stuck joint stays where it was at the onset, and the onset observer of its
+    /// motor estimates that angle `θ̂` as a state. Each stuck observer holds the command of its
+    /// motor, within the movement in which its onset observer's change point falls, that is
+    /// closest to that observer's final `θ̂` (the earliest such step); its onset is the step
+    /// after that command. A motor that sticks mid-ramp stops short of the command it was
+    /// given at that moment, by the servo's lag, so the command it still holds is an earlier
+    /// one; a change point a few tenths of a second off still finds it. The reported onset is
+    /// that of the best-scoring stuck observer.
+    StuckAngleMatch,
 }
 
 impl OnsetSource {
@@ -63,7 +78,9 @@ impl OnsetSource {
     pub fn uses_onset_observers(self) -> bool {
         matches!(
             self,
-            OnsetSource::LikelihoodChangePoint | OnsetSource::PerObserverChangePoint
+            OnsetSource::LikelihoodChangePoint
+                | OnsetSource::PerObserverChangePoint
+                | OnsetSource::StuckAngleMatch
         )
     }
 }
@@ -167,6 +184,10 @@ pub struct BankConfig {
     pub decision: DecisionRule,
     /// The statistic observers are compared by (default: the whole-trajectory RMSE).
     pub score: ScoreConfig,
+    /// Per observer (in the order of `modes`), the price on its log score that
+    /// [`DecisionRule::PricedArgmin`] adds, finite and ≥ 0; empty: none (default: `[]`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub prices: Vec<f64>,
     /// Mode probabilities (default: see [`MmaeConfig`]).
     pub mmae: MmaeConfig,
     /// Record per-step traces of every observer in the diagnosis (default: `false`).
@@ -264,6 +285,33 @@ impl BankConfig {
                     format!("{mode} appears twice"),
                 ));
             }
+        }
+        if !self.prices.is_empty() && self.prices.len() != modes.len() {
+            return Err(FilterError::config(
+                "prices",
+                format!(
+                    "has {} entries, the bank has {} observers",
+                    self.prices.len(),
+                    modes.len()
+                ),
+            ));
+        }
+        if let Some((i, p)) = self
+            .prices
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !(p.is_finite() && **p >= 0.0))
+        {
+            return Err(FilterError::config(
+                format!("prices[{i}]"),
+                format!("must be finite and ≥ 0, got {p}"),
+            ));
+        }
+        if self.decision == DecisionRule::PricedArgmin && self.prices.is_empty() {
+            return Err(FilterError::config(
+                "prices",
+                "the decision \"priced_argmin\" needs one price per observer",
+            ));
         }
         let hold = if self.hold_values.is_empty() {
             vec![HoldValue::Command; dims.input]

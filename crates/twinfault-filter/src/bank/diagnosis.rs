@@ -118,6 +118,10 @@ pub struct Diagnosis {
     /// The window length of `window_means` (the bank's `score.window`).
     #[serde(default)]
     pub score_window: usize,
+    /// The bank's price per observer on its log score (the bank's `prices`; empty: none), which
+    /// [`DecisionRule::PricedArgmin`] adds.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub prices: Vec<f64>,
 }
 
 impl Diagnosis {
@@ -204,6 +208,7 @@ impl Diagnosis {
             }
             DecisionRule::Threshold => nominal,
             DecisionRule::ArgminAll => argmin_by(score, |_| true).unwrap_or(nominal),
+            DecisionRule::PricedArgmin => priced_argmin(score, &self.prices).unwrap_or(nominal),
             DecisionRule::MaxProbability => argmin_by(
                 &self.probabilities.iter().map(|p| -p).collect::<Vec<_>>(),
                 |_| true,
@@ -211,6 +216,23 @@ impl Diagnosis {
             .unwrap_or(nominal),
         }
     }
+}
+
+/// The observer with the lowest priced log score `ln score_i + prices[i]` (a missing price
+/// counts 0), among those with a finite positive score; the first one on a tie, `None` when
+/// there is none.
+pub fn priced_argmin(score: &[f64], prices: &[f64]) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, &s) in score.iter().enumerate() {
+        if !(s.is_finite() && s > 0.0) {
+            continue;
+        }
+        let v = s.ln() + prices.get(i).copied().unwrap_or(0.0);
+        if best.is_none_or(|(_, b)| v < b) {
+            best = Some((i, v));
+        }
+    }
+    best.map(|(i, _)| i)
 }
 
 /// The index of the smallest of `values` that `keep` accepts, NaN counting as `inf`; the first

@@ -36,7 +36,7 @@ pub use config::{
     AugmentedConfig, BankConfig, DecisionRule, IsolationConfig, OffsetRestart, OnsetSource,
     ValidatedBankConfig,
 };
-pub use diagnosis::{Diagnosis, NominalStatistics, Trace};
+pub use diagnosis::{Diagnosis, NominalStatistics, Trace, priced_argmin};
 pub(crate) use engine::{Engine, check_sample};
 pub use score::ScoreConfig;
 
@@ -231,7 +231,7 @@ impl<M: DynamicsModel> ObserverBank<M> {
             e.stuck_onset = Some(onset);
         }
         let onsets: Vec<usize> = (0..e.obs.len())
-            .map(|i| e.observer_onset(i, onset, known_onset))
+            .map(|i| e.observer_onset(i, onset, known_onset, |k| sample(k).0))
             .collect();
         e.run_stuck(|i| onsets[i], steps - 1, sample);
         // The online isolation rule, replayed on the records.

@@ -47,31 +47,50 @@ impl<M: DynamicsModel> Engine<M> {
                 let rmse = self.trajectory_rmse(self.cfg.nominal);
                 self.detector.onset(last, rmse).map_or(0, |(o, _)| o)
             }
-            OnsetSource::LikelihoodChangePoint | OnsetSource::PerObserverChangePoint => {
-                self.detector.change_point().map_or(0, |(_, o, _)| o)
-            }
+            OnsetSource::LikelihoodChangePoint
+            | OnsetSource::PerObserverChangePoint
+            | OnsetSource::StuckAngleMatch => self.detector.change_point().map_or(0, |(_, o, _)| o),
         }
     }
 
-    /// The onset of plain stuck observer `i` after the last step: its own onset observer's
-    /// change point for [`OnsetSource::PerObserverChangePoint`], else `common`.
-    pub(in crate::bank) fn observer_onset(
+    /// The onset of plain stuck observer `i` after the last step: its own motor's onset
+    /// observer's change point for [`OnsetSource::PerObserverChangePoint`], the step after the
+    /// command that observer's stuck angle matches for [`OnsetSource::StuckAngleMatch`] (see
+    /// [`matched_onset`]), else `common`. `command(k)` is the input of step `k`.
+    pub(in crate::bank) fn observer_onset<'a>(
         &self,
         i: usize,
         common: usize,
         known: Option<usize>,
+        command: impl Fn(usize) -> &'a [f64],
     ) -> usize {
         let Mode::Stuck { input } = self.obs[i].mode else {
             return common;
         };
-        if known.is_some() || self.cfg.raw.onset != OnsetSource::PerObserverChangePoint {
+        let source = self.cfg.raw.onset;
+        let own = matches!(
+            source,
+            OnsetSource::PerObserverChangePoint | OnsetSource::StuckAngleMatch
+        );
+        if known.is_some() || !own {
             return common;
         }
-        self.from_start
+        let Some(c) = self
+            .from_start
             .iter()
             .position(|&j| self.obs[j].mode == Mode::StuckAugmented { input })
-            .and_then(|c| self.detector.change_point_of(c))
-            .map_or(common, |(o, _)| o)
+        else {
+            return common;
+        };
+        let Some((change, _)) = self.detector.change_point_of(c) else {
+            return common;
+        };
+        let onset_observer = &self.obs[self.from_start[c]];
+        if source == OnsetSource::PerObserverChangePoint || onset_observer.diverged.is_some() {
+            return change;
+        }
+        let theta = onset_observer.core.state()[self.x0.len()];
+        matched_onset(self.steps, change, input, theta, command)
     }
 
     fn trajectory_rmse(&self, i: usize) -> f64 {
@@ -137,7 +156,7 @@ impl<M: DynamicsModel> Engine<M> {
         let detected = detection.is_some();
         let onset_estimate = match (self.cfg.raw.onset, self.stuck_onset) {
             (OnsetSource::Detection, None) => detection.map(|d| d.onset_estimate),
-            (OnsetSource::PerObserverChangePoint, Some(common)) => {
+            (OnsetSource::PerObserverChangePoint | OnsetSource::StuckAngleMatch, Some(common)) => {
                 // Each stuck observer has its own; the diagnosis is dated by the best one's.
                 Some(best_stuck.map_or(common, |i| visible[i].onset))
             }
@@ -188,9 +207,83 @@ impl<M: DynamicsModel> Engine<M> {
                 .map(|o| self.cfg.raw.score.window_means(&o.sq))
                 .collect(),
             score_window: self.cfg.raw.score.window,
+            prices: self.cfg.raw.prices.clone(),
             modes,
         };
         diagnosis.predicted = diagnosis.decide(self.cfg.raw.decision);
         diagnosis
+    }
+}
+
+/// The onset of a stuck observer of `input` under [`OnsetSource::StuckAngleMatch`]: the step
+/// after the step `s` whose command of `input` is closest to the stuck angle `theta` (the
+/// earliest on ties), `s` ranging over the movement in which `change` falls — from the last step
+/// before it began (the previous target) to the step before the next one begins. A movement
+/// begins where the commands change after a step at rest, as for
+/// [`OffsetRestart::Movement`](crate::OffsetRestart::Movement). `steps` ≥ 1 is the trajectory's
+/// length, `command(k)` the input of step `k`.
+pub(crate) fn matched_onset<'a>(
+    steps: usize,
+    change: usize,
+    input: usize,
+    theta: f64,
+    command: impl Fn(usize) -> &'a [f64],
+) -> usize {
+    let moving = |k: usize| k > 0 && command(k) != command(k - 1);
+    let begins = |k: usize| moving(k) && !moving(k - 1);
+    let change = change.min(steps - 1);
+    let mut lo = change;
+    while lo > 0 && !begins(lo) {
+        lo -= 1;
+    }
+    let mut hi = change + 1;
+    while hi < steps && !begins(hi) {
+        hi += 1;
+    }
+    let gap = |s: usize| (command(s)[input] - theta).abs();
+    let held = (lo.saturating_sub(1)..hi)
+        .min_by(|&a, &b| gap(a).total_cmp(&gap(b)))
+        .unwrap_or(change);
+    held + 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::matched_onset;
+
+    /// One input: at rest at 0 for 10 steps, a ramp to 1 over 10 steps, at rest, a ramp back
+    /// down from step 40.
+    fn commands() -> Vec<[f64; 1]> {
+        (0..60)
+            .map(|k| {
+                let up = ((k as f64 - 9.0) / 10.0).clamp(0.0, 1.0);
+                let down = ((k as f64 - 39.0) / 10.0).clamp(0.0, 1.0);
+                [up - down]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_onset_follows_the_command_the_stuck_angle_matches() {
+        let u = commands();
+        let at = |k: usize| &u[k][..];
+        // Stuck at 0.42 during the first ramp (command 0.4 at step 13, 0.5 at step 14): held
+        // from step 14, whether the change point came early or late within the movement.
+        for change in [10, 12, 20, 39] {
+            assert_eq!(
+                matched_onset(60, change, 0, 0.42, at),
+                14,
+                "change {change}"
+            );
+        }
+        // Stuck before the ramp: the previous target, from the ramp's first step.
+        assert_eq!(matched_onset(60, 15, 0, -0.05, at), 10);
+        // A change point before the ramp began searches the rest before it.
+        assert_eq!(matched_onset(60, 2, 0, 0.42, at), 1);
+        // A change point in the second movement searches that one only: 0.42 on the way down
+        // is the command of step 45 (0.4); the first ramp's match is not reachable from there.
+        assert_eq!(matched_onset(60, 50, 0, 0.42, at), 46);
+        // Beyond the trajectory's end the change point is clamped to its last step.
+        assert_eq!(matched_onset(60, 500, 0, 0.0, at), 49 + 1);
     }
 }
