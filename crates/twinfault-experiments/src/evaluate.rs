@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, Covariance, DetectionStatistic, Diagnosis,
-    DynamicsModel, Event, HoldValue, Mode, ObserverBank, OnlineBank, calibrate,
+    DynamicsModel, Event, HoldValue, Mode, ObserverBank, OnlineBank, OnsetSource, calibrate,
 };
 
 use crate::error::ExperimentError;
@@ -147,6 +147,53 @@ where
             },
         )
         .collect()
+}
+
+/// [`run_bank`] once per onset source of `sources` (all dating by a change point, as the
+/// configured one must), sharing the nominal and onset observers between them
+/// ([`ObserverBank::diagnose_each_onset`]): per source, the verdict of every trajectory, each
+/// with the seconds of the shared run.
+pub fn run_bank_each_onset<M, I>(
+    model: &M,
+    input: &I,
+    config: &BankConfig,
+    diagnosed: usize,
+    trajectories: &[&Trajectory],
+    sources: &[OnsetSource],
+) -> Result<Vec<Vec<BankVerdict>>, ExperimentError>
+where
+    M: DynamicsModel + Clone + Send + Sync,
+    I: BankInput + Sync,
+{
+    let per_run: Vec<Vec<BankVerdict>> = trajectories
+        .par_iter()
+        .map_init(
+            || ObserverBank::new(model.clone(), config),
+            |bank, tr| {
+                let bank = bank
+                    .as_mut()
+                    .map_err(|e| ExperimentError::from(e.clone()))?;
+                let x0 = input.initial_state(tr);
+                let (u, z) = samples(tr, diagnosed);
+                let start = Instant::now();
+                let each = bank.diagnose_each_onset(&x0, &u, &z, sources)?;
+                let seconds = start.elapsed().as_secs_f64();
+                Ok(each
+                    .into_iter()
+                    .map(|diagnosis| BankVerdict { diagnosis, seconds })
+                    .collect())
+            },
+        )
+        .collect::<Result<_, ExperimentError>>()?;
+    let mut by_source: Vec<Vec<BankVerdict>> = (0..sources.len())
+        .map(|_| Vec::with_capacity(trajectories.len()))
+        .collect();
+    for run in per_run {
+        for (s, v) in by_source.iter_mut().zip(run) {
+            s.push(v);
+        }
+    }
+    Ok(by_source)
 }
 
 /// The observers of the standard bank (nominal + one stuck observer per motor) or of the

@@ -499,3 +499,54 @@ fn per_observer_onsets_date_each_hypothesis_on_its_own_evidence() {
         );
     }
 }
+
+#[test]
+fn one_run_per_onset_source_gives_each_sources_own_diagnosis() {
+    // The nominal and onset observers run once, the stuck observers once per source: bit for
+    // bit what a bank configured with each source gives alone, in any order of the sources.
+    let mut cfg = base_config(BankConfig::standard_modes(3), vec![HoldValue::Command; 3]);
+    cfg.onset = OnsetSource::LikelihoodChangePoint;
+    cfg.detection.statistic = DetectionStatistic::TrajectoryRmse;
+    let cal = calibrate_on_healthy(&cfg);
+    cal.apply(&mut cfg.detection).unwrap();
+    let sources = [
+        OnsetSource::PerObserverChangePoint,
+        OnsetSource::LikelihoodChangePoint,
+        OnsetSource::StuckAngleMatch,
+    ];
+    let mut shared = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
+    let mut alone: Vec<ObserverBank<ServoArm>> = sources
+        .iter()
+        .map(|&onset| {
+            let c = BankConfig {
+                onset,
+                ..cfg.clone()
+            };
+            ObserverBank::new(ServoArm::new(true), &c).unwrap()
+        })
+        .collect();
+    let mut differ = 0;
+    for t in fixture().test.iter().step_by(3) {
+        let each = shared
+            .diagnose_each_onset(&t.x0, &t.u, &t.z, &sources)
+            .unwrap();
+        assert_eq!(each.len(), sources.len());
+        for (d, bank) in each.iter().zip(&mut alone) {
+            assert_eq!(*d, bank.diagnose(&t.x0, &t.u, &t.z).unwrap());
+        }
+        differ += usize::from(each[0].hold_values != each[2].hold_values);
+        // The bank itself keeps its configured source.
+        assert_eq!(shared.diagnose(&t.x0, &t.u, &t.z).unwrap(), each[1]);
+    }
+    assert!(differ > 0, "the sources give different holds");
+    // Only change-point sources share their onset observers.
+    let err = shared
+        .diagnose_each_onset(
+            &fixture().test[0].x0,
+            &fixture().test[0].u,
+            &fixture().test[0].z,
+            &[OnsetSource::EndOfRun],
+        )
+        .unwrap_err();
+    assert!(matches!(err, FilterError::InvalidConfig { field, .. } if field == "onset"));
+}

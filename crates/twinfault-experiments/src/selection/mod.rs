@@ -54,7 +54,7 @@ pub use twinfault_results::{ClipRow, Protocol, SelectionRow};
 
 mod criterion;
 
-use crate::evaluate::{BankInput, diagonal, run_bank};
+use crate::evaluate::{BankInput, diagonal, run_bank, run_bank_each_onset};
 use criterion::{best_of, criteria, judge, keep};
 
 pub use crate::config::MARGIN_CLIP;
@@ -129,6 +129,34 @@ pub fn stratified_folds(runs: &[&Trajectory], folds: usize) -> Vec<usize> {
             f
         })
         .collect()
+}
+
+/// The bank of grid point `point`: `base` with the process noise scaled by its factors (the
+/// first `xyz_states` states by the end-effector factor), its change-point drift and onset, and
+/// no detection level (the records serve every level).
+fn point_config(base: &BankConfig, q: &[f64], xyz_states: usize, point: &GridPoint) -> BankConfig {
+    let mut cfg = base.clone();
+    let scaled: Vec<f64> = q
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            v * if i < xyz_states {
+                point.q_xyz_scale
+            } else {
+                point.q_scale
+            }
+        })
+        .collect();
+    cfg.ekf.process_noise = diagonal(&scaled, 1e-14);
+    if let Some(d) = point.change_point_drift {
+        cfg.detection.llr_drift = d * cfg.detection.llr_clip;
+    }
+    if let Some(o) = point.onset {
+        cfg.onset = o;
+    }
+    cfg.detection.threshold = None;
+    cfg.detection.trajectory_threshold = None;
+    cfg
 }
 
 /// The decision protocols every candidate is scored under.
@@ -225,44 +253,58 @@ where
     let mut records: Vec<(Vec<f64>, Vec<bool>)> = Vec::new();
     // Per grid point: the bank run once, its diagnoses kept for the final calibration.
     let mut runs: Vec<(BankConfig, Vec<Diagnosis>)> = Vec::with_capacity(grid.len());
-    for (g, point) in grid.iter().enumerate() {
-        let drift = point
-            .change_point_drift
-            .map_or(String::new(), |d| format!(", change-point drift {d}"));
-        let onset = point.onset.map_or(String::new(), |o| {
-            format!(", onset {}", serialized_name(&o))
-        });
-        progress(&format!(
-            "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset})",
-            g + 1,
-            grid.len(),
-            point.q_scale,
-            point.q_xyz_scale,
-        ));
-        let mut cfg = base.clone();
-        let scaled: Vec<f64> = q
-            .iter()
-            .enumerate()
-            .map(|(i, v)| {
-                v * if i < xyz_states {
-                    point.q_xyz_scale
-                } else {
-                    point.q_scale
-                }
-            })
-            .collect();
-        cfg.ekf.process_noise = diagonal(&scaled, 1e-14);
-        if let Some(d) = point.change_point_drift {
-            cfg.detection.llr_drift = d * cfg.detection.llr_clip;
+    // The bank runs once per group of points that differ only in a change-point onset: they
+    // share the nominal and onset observers, and only the stuck observers run once per onset.
+    let mut diagnosed: Vec<Option<(BankConfig, Vec<Diagnosis>)>> = vec![None; grid.len()];
+    for g in 0..grid.len() {
+        if diagnosed[g].is_some() {
+            continue;
         }
-        if let Some(o) = point.onset {
-            cfg.onset = o;
+        let point = grid[g];
+        let cfg = point_config(base, q, xyz_states, &point);
+        let group: Vec<usize> = match point.onset {
+            Some(o) if o.uses_onset_observers() => (g..grid.len())
+                .filter(|&h| {
+                    let p = grid[h];
+                    diagnosed[h].is_none()
+                        && p.onset.is_some_and(OnsetSource::uses_onset_observers)
+                        && (p.q_scale, p.q_xyz_scale, p.change_point_drift)
+                            == (point.q_scale, point.q_xyz_scale, point.change_point_drift)
+                })
+                .collect(),
+            _ => vec![g],
+        };
+        // One step of the progress bar per grid point, the group's all at once.
+        for &h in &group {
+            let p = grid[h];
+            let drift = p
+                .change_point_drift
+                .map_or(String::new(), |d| format!(", change-point drift {d}"));
+            let onset = p.onset.map_or(String::new(), |o| {
+                format!(", onset {}", serialized_name(&o))
+            });
+            progress(&format!(
+                "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset})",
+                h + 1,
+                grid.len(),
+                p.q_scale,
+                p.q_xyz_scale,
+            ));
         }
-        // The records serve every level: run without a detection level.
-        cfg.detection.threshold = None;
-        cfg.detection.trajectory_threshold = None;
-        let verdicts = run_bank(ctx.model, ctx.input, &cfg, m, ctx.runs, &|| {})?;
-        let diagnoses: Vec<Diagnosis> = verdicts.into_iter().map(|v| v.diagnosis).collect();
+        if group.len() == 1 {
+            let verdicts = run_bank(ctx.model, ctx.input, &cfg, m, ctx.runs, &|| {})?;
+            diagnosed[g] = Some((cfg, verdicts.into_iter().map(|v| v.diagnosis).collect()));
+            continue;
+        }
+        let sources: Vec<OnsetSource> = group.iter().filter_map(|&h| grid[h].onset).collect();
+        let each = run_bank_each_onset(ctx.model, ctx.input, &cfg, m, ctx.runs, &sources)?;
+        for (&h, verdicts) in group.iter().zip(each) {
+            let cfg = point_config(base, q, xyz_states, &grid[h]);
+            diagnosed[h] = Some((cfg, verdicts.into_iter().map(|v| v.diagnosis).collect()));
+        }
+    }
+    debug_assert!(diagnosed.iter().all(Option::is_some));
+    for (point, (cfg, diagnoses)) in grid.iter().zip(diagnosed.into_iter().flatten()) {
         let stats: Vec<Option<f64>> = diagnoses
             .iter()
             .map(|d| statistic_of(&d.nominal, statistic))

@@ -214,17 +214,77 @@ impl<M: DynamicsModel> ObserverBank<M> {
         sample: impl Fn(usize) -> (&'a [f64], &'a [f64]) + Copy,
         known_onset: Option<usize>,
     ) -> Result<Diagnosis, FilterError> {
+        self.run_main(x0, steps, sample)?;
+        Ok(self.run_held(steps, sample, known_onset))
+    }
+
+    /// [`diagnose`](Self::diagnose) once per onset source of `sources`, each diagnosis bit for
+    /// bit that of this bank configured with that source: what does not depend on the onset
+    /// (the nominal and onset observers, the detector) runs once, the plain stuck observers once
+    /// per source. Every source, and the configured one, must date by a change point
+    /// ([`OnsetSource::uses_onset_observers`]), so that they share the onset observers.
+    pub fn diagnose_each_onset<U: AsRef<[f64]>, Z: AsRef<[f64]>>(
+        &mut self,
+        x0: &[f64],
+        inputs: &[U],
+        measurements: &[Z],
+        sources: &[OnsetSource],
+    ) -> Result<Vec<Diagnosis>, FilterError> {
+        let configured = self.engine.cfg.raw.onset;
+        if let Some(s) = std::iter::once(&configured)
+            .chain(sources)
+            .find(|s| !s.uses_onset_observers())
+        {
+            return Err(FilterError::config(
+                "onset",
+                format!("onsets are shared only between change-point sources, got {s:?}"),
+            ));
+        }
+        let sample = |k: usize| (inputs[k].as_ref(), measurements[k].as_ref());
+        self.check_trajectory(inputs.len(), measurements.len(), sample)?;
+        let steps = inputs.len();
+        self.run_main(x0, steps, sample)?;
+        let mut out = Vec::with_capacity(sources.len());
+        for (i, &source) in sources.iter().enumerate() {
+            if i > 0 {
+                self.engine.restart_stuck()?;
+            }
+            self.engine.cfg.raw.onset = source;
+            out.push(self.run_held(steps, sample, None));
+        }
+        self.engine.cfg.raw.onset = configured;
+        Ok(out)
+    }
+
+    /// Phase 1: the nominal and augmented observers, the detector on the nominal residuals, and
+    /// the end-of-trajectory criterion.
+    fn run_main<'a>(
+        &mut self,
+        x0: &[f64],
+        steps: usize,
+        sample: impl Fn(usize) -> (&'a [f64], &'a [f64]) + Copy,
+    ) -> Result<(), FilterError> {
         let e = &mut self.engine;
         e.reset(x0)?;
-        // Phase 1: nominal and augmented observers, the detector on the nominal residuals.
         for k in 0..steps {
             let (u, z) = sample(k);
             let (u_prev, _) = sample(k.saturating_sub(1));
             e.step_main(u, z, u_prev, false);
         }
         e.end_of_trajectory_detection();
-        // Phase 2: plain stuck observers held from the onset (by the detection: from step 0
-        // when healthy, so that every RMSE is reported).
+        Ok(())
+    }
+
+    /// Phase 2: the plain stuck observers held from the onset (by the detection: from step 0
+    /// when healthy, so that every RMSE is reported), the online isolation rule replayed on the
+    /// records, and the verdict.
+    fn run_held<'a>(
+        &mut self,
+        steps: usize,
+        sample: impl Fn(usize) -> (&'a [f64], &'a [f64]) + Copy,
+        known_onset: Option<usize>,
+    ) -> Diagnosis {
+        let e = &mut self.engine;
         let detection = e.detector.detection();
         let onset = e.end_onset(known_onset);
         if known_onset.is_some() || e.cfg.raw.onset != OnsetSource::Detection {
@@ -234,7 +294,6 @@ impl<M: DynamicsModel> ObserverBank<M> {
             .map(|i| e.observer_onset(i, onset, known_onset, |k| sample(k).0))
             .collect();
         e.run_stuck(|i| onsets[i], steps - 1, sample);
-        // The online isolation rule, replayed on the records.
         if let Some(d) = detection {
             let visible = &e.obs[..e.visible];
             e.tracker.init(visible, onset, d.step);
@@ -247,7 +306,7 @@ impl<M: DynamicsModel> ObserverBank<M> {
                 }
             }
         }
-        Ok(e.assemble())
+        e.assemble()
     }
 
     /// The observers' modes, in report order.

@@ -254,6 +254,31 @@ impl<M: DynamicsModel> Engine<M> {
         Ok(())
     }
 
+    /// Returns the plain stuck observers (and what phase 2 derived from them: their batched
+    /// transitions, the isolation tracker, the held onset) to where [`reset`](Self::reset) left
+    /// them, so that phase 2 can run again after phase 1 with another onset.
+    pub(crate) fn restart_stuck(&mut self) -> Result<(), FilterError> {
+        for o in &mut self.obs {
+            if !matches!(o.mode, Mode::Stuck { .. }) {
+                continue;
+            }
+            o.core.reset(&self.x0, &o.p0, self.model.initial_memory())?;
+            o.sq.clear();
+            o.ll.clear();
+            o.trace_z.clear();
+            o.trace_x.clear();
+            o.diverged = None;
+            o.failure = None;
+            o.hold = None;
+            o.trace_s = f64::NAN;
+            o.onset = usize::MAX;
+        }
+        self.slots.iter_mut().for_each(Slot::clear);
+        self.stuck_onset = None;
+        self.tracker.reset();
+        Ok(())
+    }
+
     /// Steps the nominal and augmented observers (and, if `with_stuck`, the plain stuck ones) at
     /// step `k = self.steps`, feeds the detector, returns a new detection.
     pub(crate) fn step_main(
