@@ -39,6 +39,28 @@ pub(crate) struct Observer<Mem> {
     trace_x: Vec<f64>,
 }
 
+impl<Mem: Clone> Observer<Mem> {
+    /// Back to the start of a trajectory at `x0`: the filter reset, the records cleared, a plain
+    /// stuck observer unscheduled.
+    fn restart(&mut self, x0: &[f64], memory: Mem) -> Result<(), FilterError> {
+        self.core.reset(x0, &self.p0, memory)?;
+        self.sq.clear();
+        self.ll.clear();
+        self.trace_z.clear();
+        self.trace_x.clear();
+        self.diverged = None;
+        self.failure = None;
+        self.hold = None;
+        self.trace_s = f64::NAN;
+        self.onset = if matches!(self.mode, Mode::Stuck { .. }) {
+            usize::MAX
+        } else {
+            0
+        };
+        Ok(())
+    }
+}
+
 /// Everything a batch or online bank needs, with all buffers allocated once.
 pub(crate) struct Engine<M: DynamicsModel> {
     pub(crate) model: M,
@@ -226,20 +248,7 @@ impl<M: DynamicsModel> Engine<M> {
             } else {
                 &self.x0_aug[..]
             };
-            o.core.reset(start, &o.p0, self.model.initial_memory())?;
-            o.sq.clear();
-            o.ll.clear();
-            o.trace_z.clear();
-            o.trace_x.clear();
-            o.diverged = None;
-            o.failure = None;
-            o.hold = None;
-            o.trace_s = f64::NAN;
-            o.onset = if matches!(o.mode, Mode::Stuck { .. }) {
-                usize::MAX
-            } else {
-                0
-            };
+            o.restart(start, self.model.initial_memory())?;
         }
         self.slots.iter_mut().for_each(Slot::clear);
         self.stuck_onset = None;
@@ -262,16 +271,7 @@ impl<M: DynamicsModel> Engine<M> {
             if !matches!(o.mode, Mode::Stuck { .. }) {
                 continue;
             }
-            o.core.reset(&self.x0, &o.p0, self.model.initial_memory())?;
-            o.sq.clear();
-            o.ll.clear();
-            o.trace_z.clear();
-            o.trace_x.clear();
-            o.diverged = None;
-            o.failure = None;
-            o.hold = None;
-            o.trace_s = f64::NAN;
-            o.onset = usize::MAX;
+            o.restart(&self.x0, self.model.initial_memory())?;
         }
         self.slots.iter_mut().for_each(Slot::clear);
         self.stuck_onset = None;
