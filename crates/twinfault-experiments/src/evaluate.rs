@@ -126,27 +126,27 @@ where
     M: DynamicsModel + Clone + Send + Sync,
     I: BankInput + Sync,
 {
-    trajectories
-        .par_iter()
-        .map_init(
-            || ObserverBank::new(model.clone(), config),
-            |bank, tr| {
-                let bank = bank
-                    .as_mut()
-                    .map_err(|e| ExperimentError::from(e.clone()))?;
-                let x0 = input.initial_state(tr);
-                let (u, z) = samples(tr, diagnosed);
-                let start = Instant::now();
-                let diagnosis = match onsets {
-                    Some(onset) => bank.diagnose_with_onset(&x0, &u, &z, onset(tr))?,
-                    None => bank.diagnose(&x0, &u, &z)?,
-                };
-                let seconds = start.elapsed().as_secs_f64();
-                progress();
-                Ok(BankVerdict { diagnosis, seconds })
-            },
-        )
-        .collect()
+    let diagnose =
+        |bank: &mut ObserverBank<M>, tr: &Trajectory, x0: &[f64], u: &[&[f64]], z: &[&[f64]]| {
+            match onsets {
+                Some(onset) => bank.diagnose_with_onset(x0, u, z, onset(tr)),
+                None => bank.diagnose(x0, u, z),
+            }
+        };
+    each_trajectory(
+        model,
+        input,
+        config,
+        diagnosed,
+        trajectories,
+        diagnose,
+        progress,
+    )
+    .map(|runs| {
+        runs.into_iter()
+            .map(|(diagnosis, seconds)| BankVerdict { diagnosis, seconds })
+            .collect()
+    })
 }
 
 /// [`run_bank`] once per onset source of `sources` (all dating by a change point, as the
@@ -165,7 +165,55 @@ where
     M: DynamicsModel + Clone + Send + Sync,
     I: BankInput + Sync,
 {
-    let per_run: Vec<Vec<BankVerdict>> = trajectories
+    let diagnose =
+        |bank: &mut ObserverBank<M>, _: &Trajectory, x0: &[f64], u: &[&[f64]], z: &[&[f64]]| {
+            bank.diagnose_each_onset(x0, u, z, sources)
+        };
+    let runs = each_trajectory(
+        model,
+        input,
+        config,
+        diagnosed,
+        trajectories,
+        diagnose,
+        &|| {},
+    )?;
+    let mut by_source: Vec<Vec<BankVerdict>> = (0..sources.len())
+        .map(|_| Vec::with_capacity(trajectories.len()))
+        .collect();
+    for (each, seconds) in runs {
+        for (s, diagnosis) in by_source.iter_mut().zip(each) {
+            s.push(BankVerdict { diagnosis, seconds });
+        }
+    }
+    Ok(by_source)
+}
+
+/// `diagnose` on every trajectory on all cores, one `config` bank per task, each given the
+/// trajectory, its initial state, inputs and measurements ([`samples`]): what it returns and
+/// the seconds it took, in the order of `trajectories`; `progress` after each.
+fn each_trajectory<M, I, T>(
+    model: &M,
+    input: &I,
+    config: &BankConfig,
+    diagnosed: usize,
+    trajectories: &[&Trajectory],
+    diagnose: impl Fn(
+        &mut ObserverBank<M>,
+        &Trajectory,
+        &[f64],
+        &[&[f64]],
+        &[&[f64]],
+    ) -> Result<T, twinfault_filter::FilterError>
+    + Sync,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<(T, f64)>, ExperimentError>
+where
+    M: DynamicsModel + Clone + Send + Sync,
+    I: BankInput + Sync,
+    T: Send,
+{
+    trajectories
         .par_iter()
         .map_init(
             || ObserverBank::new(model.clone(), config),
@@ -176,24 +224,13 @@ where
                 let x0 = input.initial_state(tr);
                 let (u, z) = samples(tr, diagnosed);
                 let start = Instant::now();
-                let each = bank.diagnose_each_onset(&x0, &u, &z, sources)?;
+                let out = diagnose(bank, tr, &x0, &u, &z)?;
                 let seconds = start.elapsed().as_secs_f64();
-                Ok(each
-                    .into_iter()
-                    .map(|diagnosis| BankVerdict { diagnosis, seconds })
-                    .collect())
+                progress();
+                Ok((out, seconds))
             },
         )
-        .collect::<Result<_, ExperimentError>>()?;
-    let mut by_source: Vec<Vec<BankVerdict>> = (0..sources.len())
-        .map(|_| Vec::with_capacity(trajectories.len()))
-        .collect();
-    for run in per_run {
-        for (s, v) in by_source.iter_mut().zip(run) {
-            s.push(v);
-        }
-    }
-    Ok(by_source)
+        .collect()
 }
 
 /// The observers of the standard bank (nominal + one stuck observer per motor) or of the

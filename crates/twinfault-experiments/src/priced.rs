@@ -24,12 +24,6 @@ pub(crate) fn offset_prices(modes: &[Mode], healthy: &[&[f64]]) -> Option<Vec<f6
     log_score_prices(modes, healthy, FALSE_ALARM, |m| m.offset_input().is_some()).ok()
 }
 
-/// The observer with the lowest priced log score `ln score_i + price_i`, among those with a
-/// finite positive score (`None` when there is none).
-pub(crate) fn priced_choice(score: &[f64], prices: &[f64]) -> Option<usize> {
-    priced_argmin(score, prices)
-}
-
 /// The prices of a bank from its verdicts on healthy runs (see [`offset_prices`]).
 pub(crate) fn prices_from(healthy: &[BankVerdict]) -> Option<Vec<f64>> {
     let modes = &healthy.first()?.diagnosis.modes;
@@ -37,13 +31,13 @@ pub(crate) fn prices_from(healthy: &[BankVerdict]) -> Option<Vec<f64>> {
     offset_prices(modes, &scores)
 }
 
-/// `verdicts` decided again by [`priced_choice`] (a verdict without a finite score stays).
+/// `verdicts` decided again by [`priced_argmin`] (a verdict without a finite score stays).
 pub(crate) fn priced(verdicts: &[BankVerdict], prices: &[f64]) -> Vec<BankVerdict> {
     verdicts
         .iter()
         .map(|v| {
             let mut v = v.clone();
-            if let Some(i) = priced_choice(&v.diagnosis.score, prices) {
+            if let Some(i) = priced_argmin(&v.diagnosis.score, prices) {
                 v.diagnosis.predicted = i;
             }
             v
@@ -81,7 +75,7 @@ mod tests {
             [f64::INFINITY, f64::NAN, f64::INFINITY],
         ]
         .iter()
-        .map(|s| priced_choice(s, &prices))
+        .map(|s| priced_argmin(s, &prices))
         .collect();
         assert_eq!(decided, [Some(0), Some(2), Some(1), None]);
     }

@@ -195,7 +195,7 @@ impl<M: DynamicsModel> OnlineBank<M> {
                 },
             );
         }
-        let diagnosis = self.engine.assemble();
+        let diagnosis = self.engine.assemble(self.engine.cfg.config().onset);
         if self.engine.tracker.result.is_none()
             && let (Some(step), Some(mode)) = (diagnosis.isolation_step, diagnosis.isolated_mode)
         {

@@ -324,6 +324,7 @@ where
                 threshold_for_false_alarm_rate(&values, alpha)? * ctx.calibration.safety_factor
             });
         }
+        let modes = &base_modes(&diagnoses);
         for &trim in ctx.trims {
             let score_cfg = ScoreConfig {
                 trim_fraction: trim,
@@ -334,7 +335,6 @@ where
                 .map(|d| d.scores_with(&score_cfg))
                 .collect::<Result<Vec<_>, _>>()?;
             // The priced scores, each fold's prices from the other folds' healthy runs.
-            let modes = &base_modes(&diagnoses);
             let mut fold_prices = Vec::with_capacity(ctx.folds);
             for f in 0..ctx.folds {
                 let sample: Vec<&[f64]> = healthy

@@ -215,7 +215,8 @@ impl<M: DynamicsModel> ObserverBank<M> {
         known_onset: Option<usize>,
     ) -> Result<Diagnosis, FilterError> {
         self.run_main(x0, steps, sample)?;
-        Ok(self.run_held(steps, sample, known_onset))
+        let source = self.engine.cfg.raw.onset;
+        Ok(self.run_held(steps, sample, known_onset, source))
     }
 
     /// [`diagnose`](Self::diagnose) once per onset source of `sources`, each diagnosis bit for
@@ -249,10 +250,8 @@ impl<M: DynamicsModel> ObserverBank<M> {
             if i > 0 {
                 self.engine.restart_stuck()?;
             }
-            self.engine.cfg.raw.onset = source;
-            out.push(self.run_held(steps, sample, None));
+            out.push(self.run_held(steps, sample, None, source));
         }
-        self.engine.cfg.raw.onset = configured;
         Ok(out)
     }
 
@@ -275,23 +274,24 @@ impl<M: DynamicsModel> ObserverBank<M> {
         Ok(())
     }
 
-    /// Phase 2: the plain stuck observers held from the onset (by the detection: from step 0
-    /// when healthy, so that every RMSE is reported), the online isolation rule replayed on the
-    /// records, and the verdict.
+    /// Phase 2: the plain stuck observers held from the onset `known_onset`, else from
+    /// `source`'s (by the detection: from step 0 when healthy, so that every RMSE is reported),
+    /// the online isolation rule replayed on the records, and the verdict.
     fn run_held<'a>(
         &mut self,
         steps: usize,
         sample: impl Fn(usize) -> (&'a [f64], &'a [f64]) + Copy,
         known_onset: Option<usize>,
+        source: OnsetSource,
     ) -> Diagnosis {
         let e = &mut self.engine;
         let detection = e.detector.detection();
-        let onset = e.end_onset(known_onset);
-        if known_onset.is_some() || e.cfg.raw.onset != OnsetSource::Detection {
+        let onset = e.end_onset(known_onset, source);
+        if known_onset.is_some() || source != OnsetSource::Detection {
             e.stuck_onset = Some(onset);
         }
         let onsets: Vec<usize> = (0..e.obs.len())
-            .map(|i| e.observer_onset(i, onset, known_onset, |k| sample(k).0))
+            .map(|i| e.observer_onset(i, onset, known_onset, source, |k| sample(k).0))
             .collect();
         e.run_stuck(|i| onsets[i], steps - 1, sample);
         if let Some(d) = detection {
@@ -306,7 +306,7 @@ impl<M: DynamicsModel> ObserverBank<M> {
                 }
             }
         }
-        e.assemble()
+        e.assemble(source)
     }
 
     /// The observers' modes, in report order.

@@ -85,6 +85,8 @@ pub(crate) struct Engine<M: DynamicsModel> {
     /// one (see [`OffsetRestart::Movement`](crate::OffsetRestart::Movement)).
     moving: bool,
     pub(super) movement_start: bool,
+    /// The steps where a movement started, in order (phase 1 records them).
+    pub(super) movement_starts: Vec<usize>,
     /// The reported observers `obs[..visible]` (those of the configured modes); the rest are
     /// onset observers.
     pub(crate) visible: usize,
@@ -221,6 +223,7 @@ impl<M: DynamicsModel> Engine<M> {
             steps: 0,
             moving: false,
             movement_start: false,
+            movement_starts: Vec::new(),
             slots: (0..all_modes.len()).map(|_| Slot::new(n, m)).collect(),
             visible: modes,
             stuck_onset: None,
@@ -260,6 +263,7 @@ impl<M: DynamicsModel> Engine<M> {
         self.steps = 0;
         self.moving = false;
         self.movement_start = false;
+        self.movement_starts.clear();
         Ok(())
     }
 
@@ -292,6 +296,9 @@ impl<M: DynamicsModel> Engine<M> {
         let moving = u != u_prev;
         self.movement_start = moving && !self.moving;
         self.moving = moving;
+        if self.movement_start {
+            self.movement_starts.push(k);
+        }
         let include = |mode: &Mode| with_stuck || !matches!(mode, Mode::Stuck { .. });
         self.batch_step(k, u, u_prev, include);
         for i in 0..self.obs.len() {

@@ -23,7 +23,7 @@ impl<M: DynamicsModel> Engine<M> {
             if rmse <= level && !rmse.is_nan() {
                 return None;
             }
-            let onset = self.end_onset(None);
+            let onset = self.end_onset(None, self.cfg.raw.onset);
             return self.detector.declare_at_end(onset, rmse);
         }
         let level = self.cfg.raw.detection.trajectory_threshold?;
@@ -35,13 +35,13 @@ impl<M: DynamicsModel> Engine<M> {
     }
 
     /// The onset of the plain stuck observers after the last step: `known` when given, else by
-    /// the configured [`OnsetSource`] (for `detection`: the alarm's estimate, or 0).
-    pub(crate) fn end_onset(&self, known: Option<usize>) -> usize {
+    /// `source` (for `detection`: the alarm's estimate, or 0).
+    pub(crate) fn end_onset(&self, known: Option<usize>, source: OnsetSource) -> usize {
         if let Some(k) = known {
             return k;
         }
         let last = self.steps.saturating_sub(1);
-        match self.cfg.raw.onset {
+        match source {
             OnsetSource::Detection => self.detector.detection().map_or(0, |d| d.onset_estimate),
             OnsetSource::EndOfRun => {
                 let rmse = self.trajectory_rmse(self.cfg.nominal);
@@ -53,21 +53,21 @@ impl<M: DynamicsModel> Engine<M> {
         }
     }
 
-    /// The onset of plain stuck observer `i` after the last step: its own motor's onset
-    /// observer's change point for [`OnsetSource::PerObserverChangePoint`], the step after the
-    /// command that observer's stuck angle matches for [`OnsetSource::StuckAngleMatch`] (see
+    /// The onset of plain stuck observer `i` after the last step under `source`: its own motor's
+    /// onset observer's change point for [`OnsetSource::PerObserverChangePoint`], the step after
+    /// the command that observer's stuck angle matches for [`OnsetSource::StuckAngleMatch`] (see
     /// [`matched_onset`]), else `common`. `command(k)` is the input of step `k`.
     pub(in crate::bank) fn observer_onset<'a>(
         &self,
         i: usize,
         common: usize,
         known: Option<usize>,
+        source: OnsetSource,
         command: impl Fn(usize) -> &'a [f64],
     ) -> usize {
         let Mode::Stuck { input } = self.obs[i].mode else {
             return common;
         };
-        let source = self.cfg.raw.onset;
         let own = matches!(
             source,
             OnsetSource::PerObserverChangePoint | OnsetSource::StuckAngleMatch
@@ -90,7 +90,14 @@ impl<M: DynamicsModel> Engine<M> {
             return change;
         }
         let theta = onset_observer.core.state()[self.x0.len()];
-        matched_onset(self.steps, change, input, theta, command)
+        matched_onset(
+            &self.movement_starts,
+            self.steps,
+            change,
+            input,
+            theta,
+            command,
+        )
     }
 
     fn trajectory_rmse(&self, i: usize) -> f64 {
@@ -120,8 +127,9 @@ impl<M: DynamicsModel> Engine<M> {
         argmin_by(rmse, |i| self.obs[i].mode.is_fault())
     }
 
-    /// The verdict from the observers' records (every observer must have run all steps).
-    pub(crate) fn assemble(&self) -> Diagnosis {
+    /// The verdict from the observers' records (every observer must have run all steps), the
+    /// plain stuck observers' onsets having come from `source`.
+    pub(crate) fn assemble(&self, source: OnsetSource) -> Diagnosis {
         let steps = self.steps;
         let modes = self.cfg.modes.clone();
         let visible = &self.obs[..self.visible];
@@ -154,7 +162,7 @@ impl<M: DynamicsModel> Engine<M> {
         let best_fault = self.best_fault(&score);
         let detection = self.detector.detection();
         let detected = detection.is_some();
-        let onset_estimate = match (self.cfg.raw.onset, self.stuck_onset) {
+        let onset_estimate = match (source, self.stuck_onset) {
             (OnsetSource::Detection, None) => detection.map(|d| d.onset_estimate),
             (OnsetSource::PerObserverChangePoint | OnsetSource::StuckAngleMatch, Some(common)) => {
                 // Each stuck observer has its own; the diagnosis is dated by the best one's.
@@ -218,30 +226,24 @@ impl<M: DynamicsModel> Engine<M> {
 /// The onset of a stuck observer of `input` under [`OnsetSource::StuckAngleMatch`]: the step
 /// after the step `s` whose command of `input` is closest to the stuck angle `theta` (the
 /// earliest on ties), `s` ranging over the movement in which `change` falls — from the last step
-/// before it began (the previous target) to the step before the next one begins. A movement
-/// begins where the commands change after a step at rest, as for
-/// [`OffsetRestart::Movement`](crate::OffsetRestart::Movement). `steps` ≥ 1 is the trajectory's
-/// length, `command(k)` the input of step `k`.
+/// before it began (the previous target) to the step before the next one begins. `starts` are
+/// the steps where movements begin, in order (the engine's
+/// [`OffsetRestart::Movement`](crate::OffsetRestart::Movement) rule: the commands change after
+/// a step at rest); `steps` ≥ 1 is the trajectory's length, `command(k)` the input of step `k`.
 pub(crate) fn matched_onset<'a>(
+    starts: &[usize],
     steps: usize,
     change: usize,
     input: usize,
     theta: f64,
     command: impl Fn(usize) -> &'a [f64],
 ) -> usize {
-    let moving = |k: usize| k > 0 && command(k) != command(k - 1);
-    let begins = |k: usize| moving(k) && !moving(k - 1);
     let change = change.min(steps - 1);
-    let mut lo = change;
-    while lo > 0 && !begins(lo) {
-        lo -= 1;
-    }
-    let mut hi = change + 1;
-    while hi < steps && !begins(hi) {
-        hi += 1;
-    }
+    let next = starts.partition_point(|&s| s <= change);
+    let first = next.checked_sub(1).map_or(0, |i| starts[i]);
+    let end = starts.get(next).copied().unwrap_or(steps);
     let gap = |s: usize| (command(s)[input] - theta).abs();
-    let held = (lo.saturating_sub(1)..hi)
+    let held = (first.saturating_sub(1)..end)
         .min_by(|&a, &b| gap(a).total_cmp(&gap(b)))
         .unwrap_or(change);
     held + 1
@@ -252,7 +254,7 @@ mod tests {
     use super::matched_onset;
 
     /// One input: at rest at 0 for 10 steps, a ramp to 1 over 10 steps, at rest, a ramp back
-    /// down from step 40.
+    /// down from step 40 (the movements begin at steps 10 and 40).
     fn commands() -> Vec<[f64; 1]> {
         (0..60)
             .map(|k| {
@@ -267,23 +269,24 @@ mod tests {
     fn the_onset_follows_the_command_the_stuck_angle_matches() {
         let u = commands();
         let at = |k: usize| &u[k][..];
+        let starts = [10, 40];
         // Stuck at 0.42 during the first ramp (command 0.4 at step 13, 0.5 at step 14): held
         // from step 14, whether the change point came early or late within the movement.
         for change in [10, 12, 20, 39] {
             assert_eq!(
-                matched_onset(60, change, 0, 0.42, at),
+                matched_onset(&starts, 60, change, 0, 0.42, at),
                 14,
                 "change {change}"
             );
         }
         // Stuck before the ramp: the previous target, from the ramp's first step.
-        assert_eq!(matched_onset(60, 15, 0, -0.05, at), 10);
+        assert_eq!(matched_onset(&starts, 60, 15, 0, -0.05, at), 10);
         // A change point before the ramp began searches the rest before it.
-        assert_eq!(matched_onset(60, 2, 0, 0.42, at), 1);
+        assert_eq!(matched_onset(&starts, 60, 2, 0, 0.42, at), 1);
         // A change point in the second movement searches that one only: 0.42 on the way down
         // is the command of step 45 (0.4); the first ramp's match is not reachable from there.
-        assert_eq!(matched_onset(60, 50, 0, 0.42, at), 46);
+        assert_eq!(matched_onset(&starts, 60, 50, 0, 0.42, at), 46);
         // Beyond the trajectory's end the change point is clamped to its last step.
-        assert_eq!(matched_onset(60, 500, 0, 0.0, at), 49 + 1);
+        assert_eq!(matched_onset(&starts, 60, 500, 0, 0.0, at), 49 + 1);
     }
 }
