@@ -141,6 +141,14 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &["bank.selection_folds", "at least 2"],
         ),
         (
+            &with("[bank]\nhalving_share = 0.0"),
+            &["bank.halving_share", "(0, 1]"],
+        ),
+        (
+            &with("[bank]\nhalving_drop_se = -1.0"),
+            &["bank.halving_drop_se", "positive"],
+        ),
+        (
             &with("[bank]\nknown_onset_s = -0.5"),
             &["bank.known_onset_s", "≥ 0"],
         ),

@@ -203,8 +203,19 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         .as_array()
         .unwrap();
     for bank in ["mekf_surrogate", "mekf_surrogate_augmented", "mekf_physics"] {
-        let rows: Vec<&Value> = selection.iter().filter(|r| r["bank"] == bank).collect();
-        assert!(!rows.is_empty(), "{bank} has no selection rows");
+        let all: Vec<&Value> = selection.iter().filter(|r| r["bank"] == bank).collect();
+        assert!(!all.is_empty(), "{bank} has no selection rows");
+        // Points dropped by the halving were scored on fewer runs and are no candidates.
+        let (dropped, rows): (Vec<&Value>, Vec<&Value>) =
+            all.into_iter().partition(|r| r["dropped"] == true);
+        let n = rows[0]["n"].as_u64().unwrap();
+        assert!(rows.iter().all(|r| r["n"].as_u64() == Some(n)), "{bank}");
+        assert!(
+            dropped
+                .iter()
+                .all(|r| r["n"].as_u64().unwrap() < n && r["chosen"] == false),
+            "{bank}: {dropped:?}"
+        );
         let kept: Vec<&&Value> = rows.iter().filter(|r| r["chosen"] == true).collect();
         assert_eq!(kept.len(), 1, "{bank}");
         let f = |r: &Value, k: &str| r[k].as_f64().unwrap();

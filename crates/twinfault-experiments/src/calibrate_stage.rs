@@ -180,6 +180,12 @@ pub(crate) fn calibrate_all(
     } else {
         vec![crate::selection::MARGIN_CLIP]
     };
+    let halving = (section.select_on_twin && section.halving_share < 1.0).then_some(
+        crate::selection::Halving {
+            share: section.halving_share,
+            drop_se: section.halving_drop_se,
+        },
+    );
     let ctx = SelectionContext {
         model: &model,
         input: &input,
@@ -189,6 +195,7 @@ pub(crate) fn calibrate_all(
         trims: &trims,
         folds: section.selection_folds,
         margin_clips: &margin_clips,
+        halving,
     };
     // The paper's bank's change-point drift and onset are further axes of its grid.
     let (drifts, onsets) = if section.select_on_twin {
@@ -367,6 +374,7 @@ pub(crate) fn calibrate_all(
             trims: &trims,
             folds: section.selection_folds,
             margin_clips: &margin_clips,
+            halving,
         };
         let (cfg, cal) = select_bank(
             &pctx,

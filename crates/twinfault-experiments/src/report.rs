@@ -334,7 +334,23 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
     let mut banks: Vec<&str> = rows.iter().map(|r| r.bank.as_str()).collect();
     banks.dedup();
     for bank in banks {
-        let of: Vec<_> = rows.iter().filter(|r| r.bank == bank).collect();
+        let of: Vec<_> = rows
+            .iter()
+            .filter(|r| r.bank == bank && !r.dropped)
+            .collect();
+        let dropped: Vec<_> = rows
+            .iter()
+            .filter(|r| r.bank == bank && r.dropped)
+            .collect();
+        let candidates = match dropped.first() {
+            None => of.len().to_string(),
+            Some(d) => format!(
+                "{} (+ {} dropped after {} runs)",
+                of.len(),
+                dropped.len(),
+                d.n
+            ),
+        };
         let within = of.iter().filter(|r| r.within_one_se).count();
         let best = of
             .iter()
@@ -356,8 +372,7 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
         let onset = kept.onset.map_or("–".to_string(), |o| serialized_name(&o));
         let _ = writeln!(
             s,
-            "| {bank} | {} | {clip} | {within} | {best:.4} | {} | {} | {} | {drift} | {onset} | {} | {:.4} ± {:.4} | {}/{} | {}/{} |",
-            of.len(),
+            "| {bank} | {candidates} | {clip} | {within} | {best:.4} | {} | {} | {} | {drift} | {onset} | {} | {:.4} ± {:.4} | {}/{} | {}/{} |",
             kept.q_scale,
             kept.q_xyz_scale,
             kept.trim_fraction,

@@ -106,6 +106,11 @@ pub struct SelectionRow {
     pub within_one_se: bool,
     /// Whether this candidate was kept.
     pub chosen: bool,
+    /// Whether its grid point was dropped as hopeless after the selection's first round
+    /// (successive halving): then `criterion`, `correct` and `n` are those of the first round's
+    /// runs only, and it was not a candidate of the final choice.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub dropped: bool,
 }
 
 /// One candidate clip of a bank's selection criterion, judged by nested cross-validation.

@@ -167,6 +167,20 @@ impl ExperimentConfig {
                 format!("{}: expected at least 2 folds", self.bank.selection_folds),
             ));
         }
+        let share = self.bank.halving_share;
+        if !(share > 0.0 && share <= 1.0) {
+            return Err(bad(
+                "bank.halving_share",
+                format!("{share}: expected a share of the calibration runs in (0, 1]"),
+            ));
+        }
+        let drop_se = self.bank.halving_drop_se;
+        if !(drop_se.is_finite() && drop_se > 0.0) {
+            return Err(bad(
+                "bank.halving_drop_se",
+                format!("{drop_se}: expected a positive, finite number of standard errors"),
+            ));
+        }
         let onset = self.bank.known_onset_s;
         if !(onset.is_finite() && onset >= 0.0) {
             return Err(bad(

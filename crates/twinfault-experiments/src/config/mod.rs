@@ -230,6 +230,15 @@ pub struct BankSection {
     /// the one whose pick is right most often on held-out calibration runs (nested
     /// cross-validation, see `crate::selection`) (default: `[1.0]`).
     pub margin_clip_grid: Vec<f64>,
+    /// Successive halving of the selection: the share of each label's calibration runs every
+    /// grid point runs on first, in `(0, 1]`; points hopeless there (see `halving_drop_se`) run
+    /// no further, and the selection table marks them `dropped` with their first-round scores.
+    /// `1` runs every point on every run (default: `1.0`).
+    pub halving_share: f64,
+    /// How far behind a grid point must be after the first round of halving to be dropped: at
+    /// every margin clip, its best candidate's criterion more than this many standard errors
+    /// (of the run-by-run difference) below the best candidate's (default: `3.0`).
+    pub halving_drop_se: f64,
     /// Candidate drifts of the paper's bank's onset change point, as fractions of the
     /// likelihood-ratio clip in `[0, 1)` (see `twinfault_filter::ResidualDetector::change_point`)
     /// (default: `[0.0]`).
@@ -267,6 +276,8 @@ impl Default for BankSection {
             trim_grid: vec![0.0],
             selection_folds: 5,
             margin_clip_grid: vec![MARGIN_CLIP],
+            halving_share: 1.0,
+            halving_drop_se: 3.0,
             change_point_drift_grid: vec![0.0],
             change_point_onset_grid: vec![twinfault_filter::OnsetSource::LikelihoodChangePoint],
             known_onset_s: 0.5,

@@ -59,6 +59,9 @@ use criterion::{best_of, criteria, judge, keep};
 
 pub use crate::config::MARGIN_CLIP;
 
+/// One candidate's out-of-fold log margins and right decisions, run by run.
+type Record = (Vec<f64>, Vec<bool>);
+
 /// One point of a selection grid: the process-noise factors and, for a bank dated by a
 /// likelihood change point, its drift as a fraction of the likelihood-ratio clip.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,6 +94,19 @@ pub struct SelectionContext<'a, M, I> {
     pub folds: usize,
     /// Candidate clips of the log margins, > 0 (chosen by nested cross-validation).
     pub margin_clips: &'a [f64],
+    /// Successive halving over the runs (`None`: every grid point runs on all of them).
+    pub halving: Option<Halving>,
+}
+
+/// Successive halving of a selection's grid: every grid point runs first on a share of the
+/// calibration runs, and the points hopeless there (see [`select_bank`]) run no further.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Halving {
+    /// Share of each label's calibration runs in the first round, in `(0, 1)`.
+    pub share: f64,
+    /// How many standard errors of the paired difference the best candidate must beat a
+    /// point's best candidate by, at every clip, for the point to be dropped.
+    pub drop_se: f64,
 }
 
 /// The bank a selection runs: its base configuration and the grid it is chosen from.
@@ -249,161 +265,100 @@ where
         ));
     }
     let first = table.len();
-    // Per candidate: its out-of-fold log margins and right decisions, run by run.
-    let mut records: Vec<(Vec<f64>, Vec<bool>)> = Vec::new();
-    // Per grid point: the bank run once, its diagnoses kept for the final calibration.
-    let mut runs: Vec<(BankConfig, Vec<Diagnosis>)> = Vec::with_capacity(grid.len());
-    // The bank runs once per group of points that differ only in a change-point onset: they
-    // share the nominal and onset observers, and only the stuck observers run once per onset.
-    let mut diagnosed: Vec<Option<(BankConfig, Vec<Diagnosis>)>> = vec![None; grid.len()];
-    for g in 0..grid.len() {
-        if diagnosed[g].is_some() {
-            continue;
-        }
-        let point = grid[g];
-        let cfg = point_config(base, q, xyz_states, &point);
-        let group: Vec<usize> = match point.onset {
-            Some(o) if o.uses_onset_observers() => (g..grid.len())
-                .filter(|&h| {
-                    let p = grid[h];
-                    diagnosed[h].is_none()
-                        && p.onset.is_some_and(OnsetSource::uses_onset_observers)
-                        && (p.q_scale, p.q_xyz_scale, p.change_point_drift)
-                            == (point.q_scale, point.q_xyz_scale, point.change_point_drift)
-                })
-                .collect(),
-            _ => vec![g],
-        };
-        // One step of the progress bar per grid point, the group's all at once.
-        for &h in &group {
-            let p = grid[h];
-            let drift = p
-                .change_point_drift
-                .map_or(String::new(), |d| format!(", change-point drift {d}"));
-            let onset = p.onset.map_or(String::new(), |o| {
-                format!(", onset {}", serialized_name(&o))
-            });
-            progress(&format!(
-                "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset})",
-                h + 1,
-                grid.len(),
-                p.q_scale,
-                p.q_xyz_scale,
-            ));
-        }
-        if group.len() == 1 {
-            let verdicts = run_bank(ctx.model, ctx.input, &cfg, m, ctx.runs, &|| {})?;
-            diagnosed[g] = Some((cfg, verdicts.into_iter().map(|v| v.diagnosis).collect()));
-            continue;
-        }
-        let sources: Vec<OnsetSource> = group.iter().filter_map(|&h| grid[h].onset).collect();
-        let each = run_bank_each_onset(ctx.model, ctx.input, &cfg, m, ctx.runs, &sources)?;
-        for (&h, verdicts) in group.iter().zip(each) {
-            let cfg = point_config(base, q, xyz_states, &grid[h]);
-            diagnosed[h] = Some((cfg, verdicts.into_iter().map(|v| v.diagnosis).collect()));
+    let groups = run_groups(grid);
+    let all: Vec<usize> = (0..ctx.runs.len()).collect();
+    // Successive halving: every group runs on the first round's runs, the hopeless ones no
+    // further; the rest run on the other runs, so every survivor is scored on all of them.
+    let halving = ctx.halving.filter(|_| groups.len() > 1);
+    let (round, rest) = match halving {
+        Some(h) => first_round(ctx.runs, h.share),
+        None => (all.clone(), Vec::new()),
+    };
+    let mut dropped_rows: Vec<(SelectionRow, Record)> = Vec::new();
+    // Per grid point: its diagnoses of every calibration run, in their order (`None`: dropped).
+    let mut diagnosed: Vec<Option<Vec<Diagnosis>>> = vec![None; grid.len()];
+    let mut first_round_diagnoses: Vec<Option<Vec<Diagnosis>>> = vec![None; grid.len()];
+    for group in &groups {
+        say_group(name, grid, group, progress);
+        let each = run_group(ctx, bank, group, &pick(ctx.runs, &round))?;
+        for (&g, d) in group.iter().zip(each) {
+            first_round_diagnoses[g] = Some(d);
         }
     }
-    debug_assert!(diagnosed.iter().all(Option::is_some));
-    for (point, (cfg, diagnoses)) in grid.iter().zip(diagnosed.into_iter().flatten()) {
-        let stats: Vec<Option<f64>> = diagnoses
+    let survivors: Vec<&Vec<usize>> = if let Some(h) = halving {
+        let sub = pick(ctx.runs, &round);
+        let scoring = Scoring::new(ctx, bank, &sub);
+        let mut rows = Vec::new();
+        let mut records = Vec::new();
+        let mut point_of = Vec::new();
+        for (g, point) in grid.iter().enumerate() {
+            let d = first_round_diagnoses[g].as_deref().unwrap_or_default();
+            let before = rows.len();
+            scoring.score_point(
+                point,
+                &point_config(base, q, xyz_states, point),
+                d,
+                &mut rows,
+                &mut records,
+            )?;
+            point_of.extend(std::iter::repeat_n(g, rows.len() - before));
+        }
+        let hopeless =
+            hopeless_points(&records, &point_of, grid.len(), ctx.margin_clips, h.drop_se);
+        let (keep, dropped): (Vec<&Vec<usize>>, Vec<&Vec<usize>>) = groups
             .iter()
-            .map(|d| statistic_of(&d.nominal, statistic))
-            .collect();
-        // The out-of-fold level of each fold, from the other folds' healthy runs.
-        let mut levels = Vec::with_capacity(ctx.folds);
-        for f in 0..ctx.folds {
-            let values: Vec<f64> = healthy
-                .iter()
-                .filter(|&&i| folds[i] != f)
-                .filter_map(|&i| stats[i])
-                .filter(|v| v.is_finite())
-                .collect();
-            levels.push(if values.is_empty() {
-                f64::INFINITY
-            } else {
-                threshold_for_false_alarm_rate(&values, alpha)? * ctx.calibration.safety_factor
-            });
-        }
-        let modes = &base_modes(&diagnoses);
-        for &trim in ctx.trims {
-            let score_cfg = ScoreConfig {
-                trim_fraction: trim,
-                ..cfg.score.clone()
-            };
-            let scores = diagnoses
-                .iter()
-                .map(|d| d.scores_with(&score_cfg))
-                .collect::<Result<Vec<_>, _>>()?;
-            // The priced scores, each fold's prices from the other folds' healthy runs.
-            let mut fold_prices = Vec::with_capacity(ctx.folds);
-            for f in 0..ctx.folds {
-                let sample: Vec<&[f64]> = healthy
-                    .iter()
-                    .filter(|&&i| folds[i] != f)
-                    .map(|&i| &scores[i][..])
-                    .collect();
-                fold_prices.push(log_score_prices(modes, &sample, alpha, |m| m.is_fault())?);
-            }
-            let priced: Vec<Vec<f64>> = scores
-                .iter()
-                .enumerate()
-                .map(|(i, s)| priced_scores(s, &fold_prices[folds[i]]))
-                .collect();
-            for protocol in PROTOCOLS {
-                let scores = if protocol == Protocol::PricedArgmin {
-                    &priced
-                } else {
-                    &scores
-                };
-                let mut margins = Vec::with_capacity(diagnoses.len());
-                let mut right = Vec::with_capacity(diagnoses.len());
-                let mut alarms = 0;
-                for (i, d) in diagnoses.iter().enumerate() {
-                    let tr = ctx.runs[i];
-                    let (margin, ok, alarmed) = judge(
-                        d,
-                        &scores[i],
-                        tr.label,
-                        healthy_label,
-                        m,
-                        protocol,
-                        stats[i],
-                        levels[folds[i]],
-                    );
-                    margins.push(margin);
-                    right.push(ok);
-                    let alarmed = match protocol {
-                        Protocol::PricedArgmin => !ok,
-                        _ => alarmed,
-                    };
-                    alarms += usize::from(alarmed && tr.label == healthy_label);
+            .partition(|group| !group.iter().all(|&g| hopeless[g]));
+        for group in &dropped {
+            for (i, row) in rows.iter().enumerate() {
+                if group.contains(&point_of[i]) {
+                    let mut row = row.clone();
+                    row.dropped = true;
+                    dropped_rows.push((row, records[i].clone()));
                 }
-                table.push(SelectionRow {
-                    bank: name.to_string(),
-                    q_scale: point.q_scale,
-                    q_xyz_scale: point.q_xyz_scale,
-                    trim_fraction: trim,
-                    change_point_drift: point.change_point_drift,
-                    onset: point.onset,
-                    protocol,
-                    statistic: (protocol == Protocol::DetectThenIsolate).then_some(statistic),
-                    criterion: f64::NAN,
-                    criterion_se: f64::NAN,
-                    correct: right.iter().filter(|&&ok| ok).count(),
-                    n: diagnoses.len(),
-                    healthy_alarms: if protocol == Protocol::ArgminAll {
-                        0
-                    } else {
-                        alarms
-                    },
-                    healthy: healthy.len(),
-                    within_one_se: false,
-                    chosen: false,
-                });
-                records.push((margins, right));
             }
         }
-        runs.push((cfg, diagnoses));
+        progress(&format!(
+            "{name}: {} of {} grid points dropped as hopeless after {} of {} calibration runs",
+            dropped.iter().map(|g| g.len()).sum::<usize>(),
+            grid.len(),
+            round.len(),
+            ctx.runs.len()
+        ));
+        keep
+    } else {
+        groups.iter().collect()
+    };
+    for group in survivors {
+        let each = if rest.is_empty() {
+            vec![Vec::new(); group.len()]
+        } else {
+            run_group(ctx, bank, group, &pick(ctx.runs, &rest))?
+        };
+        for (&g, later) in group.iter().zip(each) {
+            let early = first_round_diagnoses[g].take().unwrap_or_default();
+            diagnosed[g] = Some(in_run_order(early, later, &round, &rest));
+        }
+    }
+    drop(first_round_diagnoses);
+    // Per candidate: its out-of-fold log margins and right decisions, run by run.
+    let mut records: Vec<Record> = Vec::new();
+    // The grid point of each candidate.
+    let mut point_of: Vec<usize> = Vec::new();
+    let runs_all = pick(ctx.runs, &all);
+    let scoring = Scoring::new(ctx, bank, &runs_all);
+    for (g, point) in grid.iter().enumerate() {
+        let Some(diagnoses) = &diagnosed[g] else {
+            continue;
+        };
+        let before = table.len();
+        scoring.score_point(
+            point,
+            &point_config(base, q, xyz_states, point),
+            diagnoses,
+            table,
+            &mut records,
+        )?;
+        point_of.extend(std::iter::repeat_n(g, table.len() - before));
     }
     let rows = &mut table[first..];
 
@@ -450,16 +405,14 @@ where
     }
     rows[kept].chosen = true;
     let row = rows[kept].clone();
-    let point = grid
-        .iter()
-        .position(|p| {
-            p.q_scale == row.q_scale
-                && p.q_xyz_scale == row.q_xyz_scale
-                && p.change_point_drift == row.change_point_drift
-                && p.onset == row.onset
-        })
-        .unwrap_or(0);
-    let (cfg, diagnoses) = runs.swap_remove(point);
+    // The dropped points' rows, with their first-round criterion at the same clip.
+    for (mut r, record) in dropped_rows {
+        (r.criterion, r.criterion_se) = criterion::criteria(&[record], clip, |_| true)[0];
+        table.push(r);
+    }
+    let point = point_of[kept];
+    let cfg = point_config(base, q, xyz_states, &grid[point]);
+    let diagnoses = diagnosed[point].take().unwrap_or_default();
     let healthy_stats: Vec<NominalStatistics> =
         healthy.iter().map(|&i| diagnoses[i].nominal).collect();
     let cal = calibrate(&healthy_stats, ctx.calibration)?;
@@ -477,6 +430,320 @@ where
     cfg.detection.statistic = statistic;
     cal.apply(&mut cfg.detection)?;
     Ok((cfg, cal))
+}
+
+/// The grid points that share one bank run: those differing only in a change-point onset
+/// share the nominal and onset observers, and only the stuck observers run once per onset;
+/// every other point runs alone. In grid order.
+fn run_groups(grid: &[GridPoint]) -> Vec<Vec<usize>> {
+    let mut placed = vec![false; grid.len()];
+    let mut groups = Vec::new();
+    for g in 0..grid.len() {
+        if placed[g] {
+            continue;
+        }
+        let point = grid[g];
+        let group: Vec<usize> = match point.onset {
+            Some(o) if o.uses_onset_observers() => (g..grid.len())
+                .filter(|&h| {
+                    let p = grid[h];
+                    !placed[h]
+                        && p.onset.is_some_and(OnsetSource::uses_onset_observers)
+                        && (p.q_scale, p.q_xyz_scale, p.change_point_drift)
+                            == (point.q_scale, point.q_xyz_scale, point.change_point_drift)
+                })
+                .collect(),
+            _ => vec![g],
+        };
+        for &h in &group {
+            placed[h] = true;
+        }
+        groups.push(group);
+    }
+    groups
+}
+
+/// The runs of the first round of successive halving and the others, as indices into `runs`:
+/// the first `ceil(share · n)` runs of each label (in the runs' order), so the round is
+/// stratified like the folds.
+fn first_round(runs: &[&Trajectory], share: f64) -> (Vec<usize>, Vec<usize>) {
+    let mut per_label = std::collections::BTreeMap::<u8, usize>::new();
+    for tr in runs {
+        *per_label.entry(tr.label).or_insert(0) += 1;
+    }
+    let mut seen = std::collections::BTreeMap::<u8, usize>::new();
+    (0..runs.len()).partition(|&i| {
+        let label = runs[i].label;
+        let rank = seen.entry(label).or_insert(0);
+        let take = (*rank as f64) < (share * per_label[&label] as f64).ceil();
+        *rank += 1;
+        take
+    })
+}
+
+/// The runs at `indices`.
+fn pick<'a>(runs: &[&'a Trajectory], indices: &[usize]) -> Vec<&'a Trajectory> {
+    indices.iter().map(|&i| runs[i]).collect()
+}
+
+/// Diagnoses of the runs at `first` and at `rest` (each in that order), merged into the order
+/// of the runs.
+fn in_run_order(
+    first: Vec<Diagnosis>,
+    rest: Vec<Diagnosis>,
+    first_at: &[usize],
+    rest_at: &[usize],
+) -> Vec<Diagnosis> {
+    let mut all: Vec<Option<Diagnosis>> = vec![None; first_at.len() + rest_at.len()];
+    for (d, &i) in first
+        .into_iter()
+        .zip(first_at)
+        .chain(rest.into_iter().zip(rest_at))
+    {
+        all[i] = Some(d);
+    }
+    all.into_iter().flatten().collect()
+}
+
+/// One step of the progress bar per grid point, a group's all at once.
+fn say_group(name: &str, grid: &[GridPoint], group: &[usize], progress: &(dyn Fn(&str) + Sync)) {
+    for &h in group {
+        let p = grid[h];
+        let drift = p
+            .change_point_drift
+            .map_or(String::new(), |d| format!(", change-point drift {d}"));
+        let onset = p.onset.map_or(String::new(), |o| {
+            format!(", onset {}", serialized_name(&o))
+        });
+        progress(&format!(
+            "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset})",
+            h + 1,
+            grid.len(),
+            p.q_scale,
+            p.q_xyz_scale,
+        ));
+    }
+}
+
+/// The bank at the grid points of `group` over `runs`: per point, its diagnoses in run order.
+fn run_group<M, I>(
+    ctx: &SelectionContext<'_, M, I>,
+    bank: &BankGrid<'_>,
+    group: &[usize],
+    runs: &[&Trajectory],
+) -> Result<Vec<Vec<Diagnosis>>, ExperimentError>
+where
+    M: DynamicsModel + Clone + Send + Sync,
+    I: BankInput + Sync,
+{
+    let (grid, m) = (bank.grid, ctx.diagnosed);
+    let cfg = point_config(bank.base, bank.q, bank.xyz_states, &grid[group[0]]);
+    let diagnoses = |verdicts: Vec<crate::evaluate::BankVerdict>| {
+        verdicts
+            .into_iter()
+            .map(|v| v.diagnosis)
+            .collect::<Vec<_>>()
+    };
+    if group.len() == 1 {
+        let verdicts = run_bank(ctx.model, ctx.input, &cfg, m, runs, &|| {})?;
+        return Ok(vec![diagnoses(verdicts)]);
+    }
+    let sources: Vec<OnsetSource> = group.iter().filter_map(|&h| grid[h].onset).collect();
+    let each = run_bank_each_onset(ctx.model, ctx.input, &cfg, m, runs, &sources)?;
+    Ok(each.into_iter().map(diagnoses).collect())
+}
+
+/// Which grid points are hopeless after the first round: at every clip, the best candidate's
+/// criterion beats the point's best by more than `drop_se` standard errors of their run-by-run
+/// (paired) difference. `point_of` gives each candidate's grid point.
+fn hopeless_points(
+    records: &[Record],
+    point_of: &[usize],
+    points: usize,
+    clips: &[f64],
+    drop_se: f64,
+) -> Vec<bool> {
+    let mut hopeless = vec![true; points];
+    for &clip in clips {
+        let crit = criteria(records, clip, |_| true);
+        let best = best_of(&crit);
+        for (p, flag) in hopeless.iter_mut().enumerate() {
+            let Some(own) = (0..records.len())
+                .filter(|&i| point_of[i] == p)
+                .max_by(|&a, &b| crit[a].0.total_cmp(&crit[b].0))
+            else {
+                *flag = false;
+                continue;
+            };
+            let diff: Vec<f64> = records[best]
+                .0
+                .iter()
+                .zip(&records[own].0)
+                .map(|(b, o)| criterion::clipped(*b, clip) - criterion::clipped(*o, clip))
+                .collect();
+            let (mean, se) = crate::stats::mean_and_se(&diff);
+            // No difference at all is no evidence; a constant one is all the evidence there is.
+            let beaten = mean > 0.0 && (se == 0.0 || mean > drop_se * se);
+            *flag &= beaten;
+        }
+    }
+    hopeless
+}
+
+/// Scores candidates on one set of calibration runs: its folds, healthy runs and the bank's
+/// detector statistic and trims.
+struct Scoring<'a> {
+    name: &'a str,
+    runs: &'a [&'a Trajectory],
+    folds: Vec<usize>,
+    k: usize,
+    healthy: Vec<usize>,
+    healthy_label: u8,
+    m: usize,
+    alpha: f64,
+    safety_factor: f64,
+    trims: &'a [f64],
+    statistic: DetectionStatistic,
+}
+
+impl<'a> Scoring<'a> {
+    fn new<M, I>(
+        ctx: &SelectionContext<'a, M, I>,
+        bank: &BankGrid<'a>,
+        runs: &'a [&'a Trajectory],
+    ) -> Self {
+        let m = ctx.diagnosed;
+        let healthy_label = Condition::Healthy.id(m);
+        Self {
+            name: bank.name,
+            runs,
+            folds: stratified_folds(runs, ctx.folds),
+            k: ctx.folds,
+            healthy: (0..runs.len())
+                .filter(|&i| runs[i].label == healthy_label)
+                .collect(),
+            healthy_label,
+            m,
+            alpha: ctx.calibration.false_alarm_rate,
+            safety_factor: ctx.calibration.safety_factor,
+            trims: ctx.trims,
+            statistic: bank.statistic,
+        }
+    }
+
+    /// Appends one row per (trim, protocol) of grid point `point` (bank `cfg`, `diagnoses` of
+    /// this scoring's runs) to `rows`, and its out-of-fold margins and right decisions to
+    /// `records`.
+    fn score_point(
+        &self,
+        point: &GridPoint,
+        cfg: &BankConfig,
+        diagnoses: &[Diagnosis],
+        rows: &mut Vec<SelectionRow>,
+        records: &mut Vec<Record>,
+    ) -> Result<(), ExperimentError> {
+        let (folds, healthy, alpha) = (&self.folds, &self.healthy, self.alpha);
+        let stats: Vec<Option<f64>> = diagnoses
+            .iter()
+            .map(|d| statistic_of(&d.nominal, self.statistic))
+            .collect();
+        // The out-of-fold level of each fold, from the other folds' healthy runs.
+        let mut levels = Vec::with_capacity(self.k);
+        for f in 0..self.k {
+            let values: Vec<f64> = healthy
+                .iter()
+                .filter(|&&i| folds[i] != f)
+                .filter_map(|&i| stats[i])
+                .filter(|v| v.is_finite())
+                .collect();
+            levels.push(if values.is_empty() {
+                f64::INFINITY
+            } else {
+                threshold_for_false_alarm_rate(&values, alpha)? * self.safety_factor
+            });
+        }
+        let modes = &base_modes(diagnoses);
+        for &trim in self.trims {
+            let score_cfg = ScoreConfig {
+                trim_fraction: trim,
+                ..cfg.score.clone()
+            };
+            let scores = diagnoses
+                .iter()
+                .map(|d| d.scores_with(&score_cfg))
+                .collect::<Result<Vec<_>, _>>()?;
+            // The priced scores, each fold's prices from the other folds' healthy runs.
+            let mut fold_prices = Vec::with_capacity(self.k);
+            for f in 0..self.k {
+                let sample: Vec<&[f64]> = healthy
+                    .iter()
+                    .filter(|&&i| folds[i] != f)
+                    .map(|&i| &scores[i][..])
+                    .collect();
+                fold_prices.push(log_score_prices(modes, &sample, alpha, |m| m.is_fault())?);
+            }
+            let priced: Vec<Vec<f64>> = scores
+                .iter()
+                .enumerate()
+                .map(|(i, s)| priced_scores(s, &fold_prices[folds[i]]))
+                .collect();
+            for protocol in PROTOCOLS {
+                let scores = if protocol == Protocol::PricedArgmin {
+                    &priced
+                } else {
+                    &scores
+                };
+                let mut margins = Vec::with_capacity(diagnoses.len());
+                let mut right = Vec::with_capacity(diagnoses.len());
+                let mut alarms = 0;
+                for (i, d) in diagnoses.iter().enumerate() {
+                    let tr = self.runs[i];
+                    let (margin, ok, alarmed) = judge(
+                        d,
+                        &scores[i],
+                        tr.label,
+                        self.healthy_label,
+                        self.m,
+                        protocol,
+                        stats[i],
+                        levels[folds[i]],
+                    );
+                    margins.push(margin);
+                    right.push(ok);
+                    let alarmed = match protocol {
+                        Protocol::PricedArgmin => !ok,
+                        _ => alarmed,
+                    };
+                    alarms += usize::from(alarmed && tr.label == self.healthy_label);
+                }
+                rows.push(SelectionRow {
+                    bank: self.name.to_string(),
+                    q_scale: point.q_scale,
+                    q_xyz_scale: point.q_xyz_scale,
+                    trim_fraction: trim,
+                    change_point_drift: point.change_point_drift,
+                    onset: point.onset,
+                    protocol,
+                    statistic: (protocol == Protocol::DetectThenIsolate).then_some(self.statistic),
+                    criterion: f64::NAN,
+                    criterion_se: f64::NAN,
+                    correct: right.iter().filter(|&&ok| ok).count(),
+                    n: diagnoses.len(),
+                    healthy_alarms: if protocol == Protocol::ArgminAll {
+                        0
+                    } else {
+                        alarms
+                    },
+                    healthy: healthy.len(),
+                    within_one_se: false,
+                    chosen: false,
+                    dropped: false,
+                });
+                records.push((margins, right));
+            }
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -507,8 +774,13 @@ mod tests {
 
     #[test]
     fn folds_are_stratified_round_robin() {
-        let labels = [0u8, 0, 1, 0, 1, 1, 0, 2];
-        let runs: Vec<Trajectory> = labels
+        let runs = runs_with_labels(&[0, 0, 1, 0, 1, 1, 0, 2]);
+        let refs: Vec<&Trajectory> = runs.iter().collect();
+        assert_eq!(stratified_folds(&refs, 2), vec![0, 1, 0, 0, 1, 0, 1, 0]);
+    }
+
+    fn runs_with_labels(labels: &[u8]) -> Vec<Trajectory> {
+        labels
             .iter()
             .enumerate()
             .map(|(i, &l)| Trajectory {
@@ -523,9 +795,91 @@ mod tests {
                 pos: Vec::new(),
                 xyz: Vec::new(),
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn the_first_round_takes_the_first_share_of_each_label_and_merges_back_in_order() {
+        // Labels 0 and 1 with 6 and 3 runs: a third is the first 2 and the first 1.
+        let runs = runs_with_labels(&[0, 1, 0, 0, 1, 0, 1, 0, 0]);
         let refs: Vec<&Trajectory> = runs.iter().collect();
-        assert_eq!(stratified_folds(&refs, 2), vec![0, 1, 0, 0, 1, 0, 1, 0]);
+        let (first, rest) = first_round(&refs, 1.0 / 3.0);
+        assert_eq!(first, vec![0, 1, 2]);
+        assert_eq!(rest, vec![3, 4, 5, 6, 7, 8]);
+        // The whole share is every run.
+        assert_eq!(first_round(&refs, 1.0).1, Vec::<usize>::new());
+        // Diagnoses of the two rounds go back to the runs' order.
+        let d = |v: f64| diagnosis(vec![v, 1.0, 1.0]);
+        let merged = in_run_order(
+            first.iter().map(|&i| d(i as f64)).collect(),
+            rest.iter().map(|&i| d(i as f64)).collect(),
+            &first,
+            &rest,
+        );
+        let order: Vec<f64> = merged.iter().map(|d| d.score[0]).collect();
+        assert_eq!(order, (0..9).map(f64::from).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_point_is_dropped_only_when_it_trails_the_best_at_every_clip() {
+        // Point 0 is right on every run by a factor of 2; point 1 wrong on every run by 2 % (far
+        // behind at every clip); point 2 differs from point 0 on one run in 40 (within noise).
+        let n = 40;
+        let good = (vec![2f64.ln(); n], vec![true; n]);
+        let bad = (vec![-(1.02f64.ln()); n], vec![false; n]);
+        let mut close = good.clone();
+        close.0[7] = -(1.5f64.ln());
+        close.1[7] = false;
+        let records = vec![good.clone(), bad, close];
+        let hopeless = hopeless_points(&records, &[0, 1, 2], 3, &[1.0, 0.01], 3.0);
+        assert_eq!(hopeless, vec![false, true, false]);
+        // A point behind only at a wide clip (right as often, by less) survives.
+        let narrow = (vec![1.01f64.ln(); n], vec![true; n]);
+        let records = vec![good, narrow];
+        assert_eq!(
+            hopeless_points(&records, &[0, 1], 2, &[1.0], 3.0),
+            vec![false, true]
+        );
+        assert_eq!(
+            hopeless_points(&records, &[0, 1], 2, &[1.0, 0.001], 3.0),
+            vec![false, false]
+        );
+        // A point's best candidate counts: its other candidates may trail.
+        let records = vec![
+            (vec![0.5; n], vec![true; n]),
+            (vec![-0.5; n], vec![false; n]),
+            (vec![0.5; n], vec![true; n]),
+        ];
+        assert_eq!(
+            hopeless_points(&records, &[0, 1, 1], 2, &[1.0], 3.0),
+            vec![false, false]
+        );
+    }
+
+    #[test]
+    fn points_that_differ_only_in_a_change_point_onset_share_a_run() {
+        let p = |q: f64, onset: Option<OnsetSource>| GridPoint {
+            q_scale: q,
+            q_xyz_scale: 1.0,
+            change_point_drift: None,
+            onset,
+        };
+        let (a, b) = (
+            Some(OnsetSource::LikelihoodChangePoint),
+            Some(OnsetSource::PerObserverChangePoint),
+        );
+        let grid = [
+            p(1.0, a),
+            p(2.0, a),
+            p(1.0, b),
+            p(2.0, b),
+            p(1.0, None),
+            p(1.0, None),
+        ];
+        assert_eq!(
+            run_groups(&grid),
+            vec![vec![0, 2], vec![1, 3], vec![4], vec![5]]
+        );
     }
 
     #[test]
@@ -574,6 +928,7 @@ mod tests {
             healthy: 0,
             within_one_se: false,
             chosen: false,
+            dropped: false,
         }
     }
 
