@@ -232,11 +232,13 @@ pub(crate) fn calibrate_all(
     };
     let select_clip = section.select_on_twin
         && section.augmented_detection == twinfault_filter::DetectionStatistic::LikelihoodRatio;
-    // The bar's steps: one bank run over the calibration split each.
+    // The bar's steps: one bank run over the calibration split each (with halving, two per
+    // grid point: its first round, then its other runs or its drop).
+    let rounds = if halving.is_some() { 2 } else { 1 };
     steps.expect(
-        paper_grid.len()
+        rounds * paper_grid.len()
             + if section.augmented {
-                grid.len()
+                rounds * grid.len()
                     + if select_clip {
                         section.llr_clip_grid.len()
                     } else {
@@ -246,7 +248,7 @@ pub(crate) fn calibrate_all(
                 0
             }
             + if c.physics_bank.enabled {
-                physics_grid.len()
+                rounds * physics_grid.len()
             } else {
                 0
             },

@@ -237,7 +237,9 @@ pub struct BankSection {
     pub halving_share: f64,
     /// How far behind a grid point must be after the first round of halving to be dropped: at
     /// every margin clip, its best candidate's criterion more than this many standard errors
-    /// (of the run-by-run difference) below the best candidate's (default: `3.0`).
+    /// (of the run-by-run difference) below the best candidate's; a difference that is the same
+    /// on every run counts as beyond any number, so keep the first round to tens of runs or
+    /// more (default: `3.0`).
     pub halving_drop_se: f64,
     /// Candidate drifts of the paper's bank's onset change point, as fractions of the
     /// likelihood-ratio clip in `[0, 1)` (see `twinfault_filter::ResidualDetector::change_point`)

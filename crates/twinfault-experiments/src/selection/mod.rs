@@ -278,8 +278,11 @@ where
     // Per grid point: its diagnoses of every calibration run, in their order (`None`: dropped).
     let mut diagnosed: Vec<Option<Vec<Diagnosis>>> = vec![None; grid.len()];
     let mut first_round_diagnoses: Vec<Option<Vec<Diagnosis>>> = vec![None; grid.len()];
+    // With halving, two steps of the progress bar per grid point: its first round, then its
+    // other runs or its drop.
+    let first_note = halving.map_or(String::new(), |_| format!(", first {} runs", round.len()));
     for group in &groups {
-        say_group(name, grid, group, progress);
+        say_group(name, grid, group, &first_note, progress);
         let each = run_group(ctx, bank, group, &pick(ctx.runs, &round))?;
         for (&g, d) in group.iter().zip(each) {
             first_round_diagnoses[g] = Some(d);
@@ -309,6 +312,15 @@ where
             .iter()
             .partition(|group| !group.iter().all(|&g| hopeless[g]));
         for group in &dropped {
+            for &g in group.iter() {
+                progress(&format!(
+                    "{name}: grid point {}/{} dropped as hopeless after {} of {} runs",
+                    g + 1,
+                    grid.len(),
+                    round.len(),
+                    ctx.runs.len()
+                ));
+            }
             for (i, row) in rows.iter().enumerate() {
                 if group.contains(&point_of[i]) {
                     let mut row = row.clone();
@@ -317,18 +329,25 @@ where
                 }
             }
         }
-        progress(&format!(
-            "{name}: {} of {} grid points dropped as hopeless after {} of {} calibration runs",
-            dropped.iter().map(|g| g.len()).sum::<usize>(),
-            grid.len(),
-            round.len(),
-            ctx.runs.len()
-        ));
         keep
     } else {
+        if ctx.halving.is_some() {
+            // A single run: nothing to halve, the bar's second step all the same.
+            for h in 0..grid.len() {
+                progress(&format!(
+                    "{name}: grid point {}/{}: one run, nothing to drop",
+                    h + 1,
+                    grid.len()
+                ));
+            }
+        }
         groups.iter().collect()
     };
+    let rest_note = format!(", the other {} runs", rest.len());
     for group in survivors {
+        if halving.is_some() {
+            say_group(name, grid, group, &rest_note, progress);
+        }
         let each = if rest.is_empty() {
             vec![Vec::new(); group.len()]
         } else {
@@ -505,8 +524,14 @@ fn in_run_order(
     all.into_iter().flatten().collect()
 }
 
-/// One step of the progress bar per grid point, a group's all at once.
-fn say_group(name: &str, grid: &[GridPoint], group: &[usize], progress: &(dyn Fn(&str) + Sync)) {
+/// One step of the progress bar per grid point, a group's all at once; `note` ends each line.
+fn say_group(
+    name: &str,
+    grid: &[GridPoint],
+    group: &[usize],
+    note: &str,
+    progress: &(dyn Fn(&str) + Sync),
+) {
     for &h in group {
         let p = grid[h];
         let drift = p
@@ -516,7 +541,7 @@ fn say_group(name: &str, grid: &[GridPoint], group: &[usize], progress: &(dyn Fn
             format!(", onset {}", serialized_name(&o))
         });
         progress(&format!(
-            "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset})",
+            "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset}{note})",
             h + 1,
             grid.len(),
             p.q_scale,
