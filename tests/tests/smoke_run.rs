@@ -216,6 +216,11 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
                 .all(|r| r["n"].as_u64().unwrap() < n && r["chosen"] == false),
             "{bank}: {dropped:?}"
         );
+        // smoke.toml's halving drops a point in each surrogate bank (its runs are fixed), so the
+        // drop path runs end to end here.
+        if bank != "mekf_physics" {
+            assert!(!dropped.is_empty(), "{bank}: nothing dropped");
+        }
         let kept: Vec<&&Value> = rows.iter().filter(|r| r["chosen"] == true).collect();
         assert_eq!(kept.len(), 1, "{bank}");
         let f = |r: &Value, k: &str| r[k].as_f64().unwrap();

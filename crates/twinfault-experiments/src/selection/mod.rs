@@ -41,21 +41,32 @@
 //! out-of-fold margins of the outer pass, whose detector levels came from the healthy runs of
 //! every other fold, the held one included: a small leak into the inner choice only, none into
 //! the held-out count. The whole table (candidates and clips) is kept in the results.
+//!
+//! **Successive halving** (optional, [`Halving`]): every grid point first runs on a stratified
+//! share of the calibration runs and is scored there by the same cross-validation; a point
+//! whose best candidate trails the best, at every clip, by more than the configured number of
+//! standard errors of their run-by-run difference runs no further. The others run on the rest
+//! and are scored on all runs as above, so a point that would have been kept is never lost to
+//! the halving unless it was that far behind; the dropped rows stay in the table, marked.
 
-use twinfault_data::{Condition, Trajectory};
+use twinfault_data::Trajectory;
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, DetectionStatistic, Diagnosis, DynamicsModel, Mode,
-    NominalStatistics, OnsetSource, ScoreConfig, calibrate, log_score_prices,
-    threshold_for_false_alarm_rate,
+    NominalStatistics, OnsetSource, calibrate, log_score_prices,
 };
 
 use crate::error::ExperimentError;
 pub use twinfault_results::{ClipRow, Protocol, SelectionRow};
 
 mod criterion;
+mod halving;
+mod scoring;
 
 use crate::evaluate::{BankInput, diagonal, run_bank, run_bank_each_onset};
-use criterion::{best_of, criteria, judge, keep};
+use criterion::{best_of, criteria, keep};
+pub use halving::Halving;
+use halving::{first_round, hopeless_points, in_run_order};
+use scoring::Scoring;
 
 pub use crate::config::MARGIN_CLIP;
 
@@ -96,17 +107,6 @@ pub struct SelectionContext<'a, M, I> {
     pub margin_clips: &'a [f64],
     /// Successive halving over the runs (`None`: every grid point runs on all of them).
     pub halving: Option<Halving>,
-}
-
-/// Successive halving of a selection's grid: every grid point runs first on a share of the
-/// calibration runs, and the points hopeless there (see [`select_bank`]) run no further.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Halving {
-    /// Share of each label's calibration runs in the first round, in `(0, 1)`.
-    pub share: f64,
-    /// How many standard errors of the paired difference the best candidate must beat a
-    /// point's best candidate by, at every clip, for the point to be dropped.
-    pub drop_se: f64,
 }
 
 /// The bank a selection runs: its base configuration and the grid it is chosen from.
@@ -175,28 +175,12 @@ fn point_config(base: &BankConfig, q: &[f64], xyz_states: usize, point: &GridPoi
     cfg
 }
 
-/// The decision protocols every candidate is scored under.
-const PROTOCOLS: [Protocol; 3] = [
-    Protocol::DetectThenIsolate,
-    Protocol::PricedArgmin,
-    Protocol::ArgminAll,
-];
-
 /// The observers' modes of a bank's diagnoses (all alike; none without a diagnosis).
 fn base_modes(diagnoses: &[Diagnosis]) -> Vec<Mode> {
     diagnoses
         .first()
         .map(|d| d.modes.clone())
         .unwrap_or_default()
-}
-
-/// `score` with each observer's price on its log score: `score_i · e^price_i`.
-fn priced_scores(score: &[f64], prices: &[f64]) -> Vec<f64> {
-    score
-        .iter()
-        .zip(prices)
-        .map(|(s, p)| if *p == 0.0 { *s } else { s * p.exp() })
-        .collect()
 }
 
 /// The detector statistic of a diagnosis (`None` when the bank did not compute it).
@@ -240,12 +224,6 @@ where
         statistic,
     } = *bank;
     let (table, clips) = (&mut tables.rows, &mut tables.clips);
-    let m = ctx.diagnosed;
-    let healthy_label = Condition::Healthy.id(m);
-    let folds = stratified_folds(ctx.runs, ctx.folds);
-    let healthy: Vec<usize> = (0..ctx.runs.len())
-        .filter(|&i| ctx.runs[i].label == healthy_label)
-        .collect();
     let alpha = ctx.calibration.false_alarm_rate;
     let invalid = |key: &str, problem: String| ExperimentError::Invalid {
         path: std::path::PathBuf::new(),
@@ -266,119 +244,77 @@ where
     }
     let first = table.len();
     let groups = run_groups(grid);
-    let all: Vec<usize> = (0..ctx.runs.len()).collect();
     // Successive halving: every group runs on the first round's runs, the hopeless ones no
-    // further; the rest run on the other runs, so every survivor is scored on all of them.
-    let halving = ctx.halving.filter(|_| groups.len() > 1);
-    let (round, rest) = match halving {
+    // further, the others on the rest, so that every survivor is scored on all of them.
+    let (round, rest) = match ctx.halving {
         Some(h) => first_round(ctx.runs, h.share),
-        None => (all.clone(), Vec::new()),
+        None => ((0..ctx.runs.len()).collect(), Vec::new()),
     };
-    let mut dropped_rows: Vec<(SelectionRow, Record)> = Vec::new();
-    // Per grid point: its diagnoses of every calibration run, in their order (`None`: dropped).
+    let round_runs = pick(ctx.runs, &round);
+    // Per grid point: its diagnoses, of the first round's runs, then of every run in their
+    // order (`None`: dropped).
     let mut diagnosed: Vec<Option<Vec<Diagnosis>>> = vec![None; grid.len()];
-    let mut first_round_diagnoses: Vec<Option<Vec<Diagnosis>>> = vec![None; grid.len()];
     // With halving, two steps of the progress bar per grid point: its first round, then its
     // other runs or its drop.
-    let first_note = halving.map_or(String::new(), |_| format!(", first {} runs", round.len()));
+    let first_note = ctx
+        .halving
+        .map_or(String::new(), |_| format!(", first {} runs", round.len()));
     for group in &groups {
         say_group(name, grid, group, &first_note, progress);
-        let each = run_group(ctx, bank, group, &pick(ctx.runs, &round))?;
+        let each = run_group(ctx, bank, group, &round_runs)?;
         for (&g, d) in group.iter().zip(each) {
-            first_round_diagnoses[g] = Some(d);
+            diagnosed[g] = Some(d);
         }
     }
-    let survivors: Vec<&Vec<usize>> = if let Some(h) = halving {
-        let sub = pick(ctx.runs, &round);
-        let scoring = Scoring::new(ctx, bank, &sub);
+    let mut dropped_rows: Vec<(SelectionRow, Record)> = Vec::new();
+    if let Some(h) = ctx.halving {
         let mut rows = Vec::new();
-        let mut records = Vec::new();
-        let mut point_of = Vec::new();
-        for (g, point) in grid.iter().enumerate() {
-            let d = first_round_diagnoses[g].as_deref().unwrap_or_default();
-            let before = rows.len();
-            scoring.score_point(
-                point,
-                &point_config(base, q, xyz_states, point),
-                d,
-                &mut rows,
-                &mut records,
-            )?;
-            point_of.extend(std::iter::repeat_n(g, rows.len() - before));
-        }
+        let (records, point_of) =
+            Scoring::new(ctx, bank, &round_runs).score_grid(bank, &diagnosed, &mut rows)?;
         let hopeless =
             hopeless_points(&records, &point_of, grid.len(), ctx.margin_clips, h.drop_se);
-        let (keep, dropped): (Vec<&Vec<usize>>, Vec<&Vec<usize>>) = groups
-            .iter()
-            .partition(|group| !group.iter().all(|&g| hopeless[g]));
-        for group in &dropped {
-            for &g in group.iter() {
-                progress(&format!(
-                    "{name}: grid point {}/{} dropped as hopeless after {} of {} runs",
-                    g + 1,
-                    grid.len(),
-                    round.len(),
-                    ctx.runs.len()
-                ));
-            }
-            for (i, row) in rows.iter().enumerate() {
-                if group.contains(&point_of[i]) {
-                    let mut row = row.clone();
-                    row.dropped = true;
-                    dropped_rows.push((row, records[i].clone()));
+        let rest_runs = pick(ctx.runs, &rest);
+        let rest_note = format!(", the other {} runs", rest.len());
+        let mut dropped = vec![false; grid.len()];
+        for group in &groups {
+            if group.iter().all(|&g| hopeless[g]) {
+                for &g in group {
+                    progress(&format!(
+                        "{name}: grid point {}/{} dropped as hopeless after {} of {} runs",
+                        g + 1,
+                        grid.len(),
+                        round.len(),
+                        ctx.runs.len()
+                    ));
+                    (dropped[g], diagnosed[g]) = (true, None);
                 }
+                continue;
             }
-        }
-        keep
-    } else {
-        if ctx.halving.is_some() {
-            // A single run: nothing to halve, the bar's second step all the same.
-            for h in 0..grid.len() {
-                progress(&format!(
-                    "{name}: grid point {}/{}: one run, nothing to drop",
-                    h + 1,
-                    grid.len()
-                ));
-            }
-        }
-        groups.iter().collect()
-    };
-    let rest_note = format!(", the other {} runs", rest.len());
-    for group in survivors {
-        if halving.is_some() {
             say_group(name, grid, group, &rest_note, progress);
+            let each = if rest.is_empty() {
+                vec![Vec::new(); group.len()]
+            } else {
+                run_group(ctx, bank, group, &rest_runs)?
+            };
+            for (&g, later) in group.iter().zip(each) {
+                let early = diagnosed[g].take().unwrap_or_default();
+                diagnosed[g] = Some(in_run_order(early, later, &round, &rest));
+            }
         }
-        let each = if rest.is_empty() {
-            vec![Vec::new(); group.len()]
-        } else {
-            run_group(ctx, bank, group, &pick(ctx.runs, &rest))?
-        };
-        for (&g, later) in group.iter().zip(each) {
-            let early = first_round_diagnoses[g].take().unwrap_or_default();
-            diagnosed[g] = Some(in_run_order(early, later, &round, &rest));
-        }
+        dropped_rows = rows
+            .into_iter()
+            .zip(records)
+            .zip(point_of)
+            .filter(|(_, g)| dropped[*g])
+            .map(|((mut row, record), _)| {
+                row.dropped = true;
+                (row, record)
+            })
+            .collect();
     }
-    drop(first_round_diagnoses);
-    // Per candidate: its out-of-fold log margins and right decisions, run by run.
-    let mut records: Vec<Record> = Vec::new();
-    // The grid point of each candidate.
-    let mut point_of: Vec<usize> = Vec::new();
-    let runs_all = pick(ctx.runs, &all);
-    let scoring = Scoring::new(ctx, bank, &runs_all);
-    for (g, point) in grid.iter().enumerate() {
-        let Some(diagnoses) = &diagnosed[g] else {
-            continue;
-        };
-        let before = table.len();
-        scoring.score_point(
-            point,
-            &point_config(base, q, xyz_states, point),
-            diagnoses,
-            table,
-            &mut records,
-        )?;
-        point_of.extend(std::iter::repeat_n(g, table.len() - before));
-    }
+    let scoring = Scoring::new(ctx, bank, ctx.runs);
+    let (records, point_of) = scoring.score_grid(bank, &diagnosed, table)?;
+    let (folds, healthy) = (&scoring.folds, &scoring.healthy);
     let rows = &mut table[first..];
 
     // The clip, by nested cross-validation: the rule's pick on the other folds, counted on each.
@@ -482,46 +418,9 @@ fn run_groups(grid: &[GridPoint]) -> Vec<Vec<usize>> {
     groups
 }
 
-/// The runs of the first round of successive halving and the others, as indices into `runs`:
-/// the first `ceil(share · n)` runs of each label (in the runs' order), so the round is
-/// stratified like the folds.
-fn first_round(runs: &[&Trajectory], share: f64) -> (Vec<usize>, Vec<usize>) {
-    let mut per_label = std::collections::BTreeMap::<u8, usize>::new();
-    for tr in runs {
-        *per_label.entry(tr.label).or_insert(0) += 1;
-    }
-    let mut seen = std::collections::BTreeMap::<u8, usize>::new();
-    (0..runs.len()).partition(|&i| {
-        let label = runs[i].label;
-        let rank = seen.entry(label).or_insert(0);
-        let take = (*rank as f64) < (share * per_label[&label] as f64).ceil();
-        *rank += 1;
-        take
-    })
-}
-
 /// The runs at `indices`.
 fn pick<'a>(runs: &[&'a Trajectory], indices: &[usize]) -> Vec<&'a Trajectory> {
     indices.iter().map(|&i| runs[i]).collect()
-}
-
-/// Diagnoses of the runs at `first` and at `rest` (each in that order), merged into the order
-/// of the runs.
-fn in_run_order(
-    first: Vec<Diagnosis>,
-    rest: Vec<Diagnosis>,
-    first_at: &[usize],
-    rest_at: &[usize],
-) -> Vec<Diagnosis> {
-    let mut all: Vec<Option<Diagnosis>> = vec![None; first_at.len() + rest_at.len()];
-    for (d, &i) in first
-        .into_iter()
-        .zip(first_at)
-        .chain(rest.into_iter().zip(rest_at))
-    {
-        all[i] = Some(d);
-    }
-    all.into_iter().flatten().collect()
 }
 
 /// One step of the progress bar per grid point, a group's all at once; `note` ends each line.
@@ -578,206 +477,14 @@ where
     Ok(each.into_iter().map(diagnoses).collect())
 }
 
-/// Which grid points are hopeless after the first round: at every clip, the best candidate's
-/// criterion beats the point's best by more than `drop_se` standard errors of their run-by-run
-/// (paired) difference. `point_of` gives each candidate's grid point.
-fn hopeless_points(
-    records: &[Record],
-    point_of: &[usize],
-    points: usize,
-    clips: &[f64],
-    drop_se: f64,
-) -> Vec<bool> {
-    let mut hopeless = vec![true; points];
-    for &clip in clips {
-        let crit = criteria(records, clip, |_| true);
-        let best = best_of(&crit);
-        for (p, flag) in hopeless.iter_mut().enumerate() {
-            let Some(own) = (0..records.len())
-                .filter(|&i| point_of[i] == p)
-                .max_by(|&a, &b| crit[a].0.total_cmp(&crit[b].0))
-            else {
-                *flag = false;
-                continue;
-            };
-            let diff: Vec<f64> = records[best]
-                .0
-                .iter()
-                .zip(&records[own].0)
-                .map(|(b, o)| criterion::clipped(*b, clip) - criterion::clipped(*o, clip))
-                .collect();
-            let (mean, se) = crate::stats::mean_and_se(&diff);
-            // No difference at all is no evidence; a constant one is all the evidence there is.
-            let beaten = mean > 0.0 && (se == 0.0 || mean > drop_se * se);
-            *flag &= beaten;
-        }
-    }
-    hopeless
-}
-
-/// Scores candidates on one set of calibration runs: its folds, healthy runs and the bank's
-/// detector statistic and trims.
-struct Scoring<'a> {
-    name: &'a str,
-    runs: &'a [&'a Trajectory],
-    folds: Vec<usize>,
-    k: usize,
-    healthy: Vec<usize>,
-    healthy_label: u8,
-    m: usize,
-    alpha: f64,
-    safety_factor: f64,
-    trims: &'a [f64],
-    statistic: DetectionStatistic,
-}
-
-impl<'a> Scoring<'a> {
-    fn new<M, I>(
-        ctx: &SelectionContext<'a, M, I>,
-        bank: &BankGrid<'a>,
-        runs: &'a [&'a Trajectory],
-    ) -> Self {
-        let m = ctx.diagnosed;
-        let healthy_label = Condition::Healthy.id(m);
-        Self {
-            name: bank.name,
-            runs,
-            folds: stratified_folds(runs, ctx.folds),
-            k: ctx.folds,
-            healthy: (0..runs.len())
-                .filter(|&i| runs[i].label == healthy_label)
-                .collect(),
-            healthy_label,
-            m,
-            alpha: ctx.calibration.false_alarm_rate,
-            safety_factor: ctx.calibration.safety_factor,
-            trims: ctx.trims,
-            statistic: bank.statistic,
-        }
-    }
-
-    /// Appends one row per (trim, protocol) of grid point `point` (bank `cfg`, `diagnoses` of
-    /// this scoring's runs) to `rows`, and its out-of-fold margins and right decisions to
-    /// `records`.
-    fn score_point(
-        &self,
-        point: &GridPoint,
-        cfg: &BankConfig,
-        diagnoses: &[Diagnosis],
-        rows: &mut Vec<SelectionRow>,
-        records: &mut Vec<Record>,
-    ) -> Result<(), ExperimentError> {
-        let (folds, healthy, alpha) = (&self.folds, &self.healthy, self.alpha);
-        let stats: Vec<Option<f64>> = diagnoses
-            .iter()
-            .map(|d| statistic_of(&d.nominal, self.statistic))
-            .collect();
-        // The out-of-fold level of each fold, from the other folds' healthy runs.
-        let mut levels = Vec::with_capacity(self.k);
-        for f in 0..self.k {
-            let values: Vec<f64> = healthy
-                .iter()
-                .filter(|&&i| folds[i] != f)
-                .filter_map(|&i| stats[i])
-                .filter(|v| v.is_finite())
-                .collect();
-            levels.push(if values.is_empty() {
-                f64::INFINITY
-            } else {
-                threshold_for_false_alarm_rate(&values, alpha)? * self.safety_factor
-            });
-        }
-        let modes = &base_modes(diagnoses);
-        for &trim in self.trims {
-            let score_cfg = ScoreConfig {
-                trim_fraction: trim,
-                ..cfg.score.clone()
-            };
-            let scores = diagnoses
-                .iter()
-                .map(|d| d.scores_with(&score_cfg))
-                .collect::<Result<Vec<_>, _>>()?;
-            // The priced scores, each fold's prices from the other folds' healthy runs.
-            let mut fold_prices = Vec::with_capacity(self.k);
-            for f in 0..self.k {
-                let sample: Vec<&[f64]> = healthy
-                    .iter()
-                    .filter(|&&i| folds[i] != f)
-                    .map(|&i| &scores[i][..])
-                    .collect();
-                fold_prices.push(log_score_prices(modes, &sample, alpha, |m| m.is_fault())?);
-            }
-            let priced: Vec<Vec<f64>> = scores
-                .iter()
-                .enumerate()
-                .map(|(i, s)| priced_scores(s, &fold_prices[folds[i]]))
-                .collect();
-            for protocol in PROTOCOLS {
-                let scores = if protocol == Protocol::PricedArgmin {
-                    &priced
-                } else {
-                    &scores
-                };
-                let mut margins = Vec::with_capacity(diagnoses.len());
-                let mut right = Vec::with_capacity(diagnoses.len());
-                let mut alarms = 0;
-                for (i, d) in diagnoses.iter().enumerate() {
-                    let tr = self.runs[i];
-                    let (margin, ok, alarmed) = judge(
-                        d,
-                        &scores[i],
-                        tr.label,
-                        self.healthy_label,
-                        self.m,
-                        protocol,
-                        stats[i],
-                        levels[folds[i]],
-                    );
-                    margins.push(margin);
-                    right.push(ok);
-                    let alarmed = match protocol {
-                        Protocol::PricedArgmin => !ok,
-                        _ => alarmed,
-                    };
-                    alarms += usize::from(alarmed && tr.label == self.healthy_label);
-                }
-                rows.push(SelectionRow {
-                    bank: self.name.to_string(),
-                    q_scale: point.q_scale,
-                    q_xyz_scale: point.q_xyz_scale,
-                    trim_fraction: trim,
-                    change_point_drift: point.change_point_drift,
-                    onset: point.onset,
-                    protocol,
-                    statistic: (protocol == Protocol::DetectThenIsolate).then_some(self.statistic),
-                    criterion: f64::NAN,
-                    criterion_se: f64::NAN,
-                    correct: right.iter().filter(|&&ok| ok).count(),
-                    n: diagnoses.len(),
-                    healthy_alarms: if protocol == Protocol::ArgminAll {
-                        0
-                    } else {
-                        alarms
-                    },
-                    healthy: healthy.len(),
-                    within_one_se: false,
-                    chosen: false,
-                    dropped: false,
-                });
-                records.push((margins, right));
-            }
-        }
-        Ok(())
-    }
-}
-
 #[cfg(test)]
 mod tests {
-    use super::criterion::clipped;
+    use super::criterion::{clipped, judge};
+    use super::scoring::priced_scores;
     use super::*;
     use twinfault_filter::Mode;
 
-    fn diagnosis(score: Vec<f64>) -> Diagnosis {
+    pub(super) fn diagnosis(score: Vec<f64>) -> Diagnosis {
         let modes = vec![
             Mode::Nominal,
             Mode::Stuck { input: 0 },
@@ -804,7 +511,7 @@ mod tests {
         assert_eq!(stratified_folds(&refs, 2), vec![0, 1, 0, 0, 1, 0, 1, 0]);
     }
 
-    fn runs_with_labels(labels: &[u8]) -> Vec<Trajectory> {
+    pub(super) fn runs_with_labels(labels: &[u8]) -> Vec<Trajectory> {
         labels
             .iter()
             .enumerate()
@@ -821,64 +528,6 @@ mod tests {
                 xyz: Vec::new(),
             })
             .collect()
-    }
-
-    #[test]
-    fn the_first_round_takes_the_first_share_of_each_label_and_merges_back_in_order() {
-        // Labels 0 and 1 with 6 and 3 runs: a third is the first 2 and the first 1.
-        let runs = runs_with_labels(&[0, 1, 0, 0, 1, 0, 1, 0, 0]);
-        let refs: Vec<&Trajectory> = runs.iter().collect();
-        let (first, rest) = first_round(&refs, 1.0 / 3.0);
-        assert_eq!(first, vec![0, 1, 2]);
-        assert_eq!(rest, vec![3, 4, 5, 6, 7, 8]);
-        // The whole share is every run.
-        assert_eq!(first_round(&refs, 1.0).1, Vec::<usize>::new());
-        // Diagnoses of the two rounds go back to the runs' order.
-        let d = |v: f64| diagnosis(vec![v, 1.0, 1.0]);
-        let merged = in_run_order(
-            first.iter().map(|&i| d(i as f64)).collect(),
-            rest.iter().map(|&i| d(i as f64)).collect(),
-            &first,
-            &rest,
-        );
-        let order: Vec<f64> = merged.iter().map(|d| d.score[0]).collect();
-        assert_eq!(order, (0..9).map(f64::from).collect::<Vec<_>>());
-    }
-
-    #[test]
-    fn a_point_is_dropped_only_when_it_trails_the_best_at_every_clip() {
-        // Point 0 is right on every run by a factor of 2; point 1 wrong on every run by 2 % (far
-        // behind at every clip); point 2 differs from point 0 on one run in 40 (within noise).
-        let n = 40;
-        let good = (vec![2f64.ln(); n], vec![true; n]);
-        let bad = (vec![-(1.02f64.ln()); n], vec![false; n]);
-        let mut close = good.clone();
-        close.0[7] = -(1.5f64.ln());
-        close.1[7] = false;
-        let records = vec![good.clone(), bad, close];
-        let hopeless = hopeless_points(&records, &[0, 1, 2], 3, &[1.0, 0.01], 3.0);
-        assert_eq!(hopeless, vec![false, true, false]);
-        // A point behind only at a wide clip (right as often, by less) survives.
-        let narrow = (vec![1.01f64.ln(); n], vec![true; n]);
-        let records = vec![good, narrow];
-        assert_eq!(
-            hopeless_points(&records, &[0, 1], 2, &[1.0], 3.0),
-            vec![false, true]
-        );
-        assert_eq!(
-            hopeless_points(&records, &[0, 1], 2, &[1.0, 0.001], 3.0),
-            vec![false, false]
-        );
-        // A point's best candidate counts: its other candidates may trail.
-        let records = vec![
-            (vec![0.5; n], vec![true; n]),
-            (vec![-0.5; n], vec![false; n]),
-            (vec![0.5; n], vec![true; n]),
-        ];
-        assert_eq!(
-            hopeless_points(&records, &[0, 1, 1], 2, &[1.0], 3.0),
-            vec![false, false]
-        );
     }
 
     #[test]
