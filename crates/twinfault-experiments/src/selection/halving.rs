@@ -8,7 +8,8 @@ use super::Record;
 use super::criterion::{best_of, clipped, criteria};
 
 /// Successive halving of a selection's grid: every grid point runs first on a share of the
-/// calibration runs, and the points hopeless there (see [`hopeless_points`]) run no further.
+/// calibration runs, and the points hopeless there run no further (see the
+/// [selection](crate::selection) docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Halving {
     /// Share of each label's calibration runs in the first round, in `(0, 1)`.
