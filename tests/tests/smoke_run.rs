@@ -216,10 +216,22 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
                 .all(|r| r["n"].as_u64().unwrap() < n && r["chosen"] == false),
             "{bank}: {dropped:?}"
         );
-        // smoke.toml's halving drops a point in each surrogate bank (its runs are fixed), so the
-        // drop path runs end to end here.
-        if bank != "mekf_physics" {
+        // smoke.toml's halving drops a point in the augmented bank (its runs are fixed), so the
+        // drop path runs end to end here. The paper's bank tries its onset profile at every
+        // width of smoke.toml's (0 and 10 steps), both from one run per grid point.
+        if bank == "mekf_surrogate_augmented" {
             assert!(!dropped.is_empty(), "{bank}: nothing dropped");
+        }
+        if bank == "mekf_surrogate" {
+            let profiled = rows
+                .iter()
+                .filter(|r| r["onset_profile_span"] == 10)
+                .count();
+            assert!(profiled > 0 && 2 * profiled == rows.len(), "{bank}");
+            assert!(
+                rows.iter()
+                    .all(|r| r["onset_profile_span"].is_null() || r["onset_profile_span"] == 10)
+            );
         }
         let kept: Vec<&&Value> = rows.iter().filter(|r| r["chosen"] == true).collect();
         assert_eq!(kept.len(), 1, "{bank}");

@@ -165,6 +165,7 @@ pub(crate) fn calibrate_all(
         q_xyz_scale,
         change_point_drift: None,
         onset: None,
+        onset_profile: None,
     };
     let grid: Vec<GridPoint> = if section.select_on_twin {
         section
@@ -197,27 +198,39 @@ pub(crate) fn calibrate_all(
         margin_clips: &margin_clips,
         halving,
     };
-    // The paper's bank's change-point drift and onset are further axes of its grid.
-    let (drifts, onsets) = if section.select_on_twin {
+    // The paper's bank's change-point drift, onset and onset profile are further axes of its
+    // grid; the profile's, every width up to the configured one in its steps (0: the estimate
+    // alone), which all share one run per candidate onset.
+    let (drifts, onsets, profiles) = if section.select_on_twin {
+        let widest = base.onset_profile;
         (
             section.change_point_drift_grid.clone(),
             section.change_point_onset_grid.clone(),
+            (0..=widest.span)
+                .step_by(widest.step.max(1))
+                .map(|span| twinfault_filter::OnsetProfile { span, ..widest })
+                .collect(),
         )
     } else {
         (
             vec![0.0],
             vec![twinfault_filter::OnsetSource::LikelihoodChangePoint],
+            vec![base.onset_profile],
         )
     };
-    let mut paper_grid = Vec::with_capacity(grid.len() * drifts.len() * onsets.len());
+    let mut paper_grid =
+        Vec::with_capacity(grid.len() * drifts.len() * onsets.len() * profiles.len());
     for p in &grid {
         for &d in &drifts {
             for &o in &onsets {
-                paper_grid.push(GridPoint {
-                    change_point_drift: Some(d),
-                    onset: Some(o),
-                    ..*p
-                });
+                for &profile in &profiles {
+                    paper_grid.push(GridPoint {
+                        change_point_drift: Some(d),
+                        onset: Some(o),
+                        onset_profile: Some(profile),
+                        ..*p
+                    });
+                }
             }
         }
     }
@@ -260,6 +273,8 @@ pub(crate) fn calibrate_all(
     let (augmented, augmented_calibration) = if section.augmented {
         let mut aug = base.clone();
         aug.modes = bank_modes(m, true, offsets);
+        // The onset profile is the paper's bank's (its stuck observers hold from an onset).
+        aug.onset_profile = twinfault_filter::OnsetProfile::default();
         aug.detection.statistic = section.augmented_detection;
         let (cfg, cal) = select_bank(
             &ctx,
@@ -346,6 +361,7 @@ pub(crate) fn calibrate_all(
             few,
         );
         let mut cfg = base.clone();
+        cfg.onset_profile = twinfault_filter::OnsetProfile::default();
         cfg.ekf.initial_covariance = twinfault_filter::Covariance::Isotropic(1e-4);
         cfg.ekf.jacobian = section.physics_jacobian.clone();
         cfg.hold_values = if section.hold_from_estimate {

@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, Covariance, DetectionStatistic, Diagnosis,
-    DynamicsModel, Event, HoldValue, Mode, ObserverBank, OnlineBank, OnsetSource, calibrate,
+    DynamicsModel, Event, HoldValue, Mode, ObserverBank, OnlineBank, OnsetChoice, calibrate,
 };
 
 use crate::error::ExperimentError;
@@ -149,17 +149,17 @@ where
     })
 }
 
-/// [`run_bank`] once per onset source of `sources` (all dating by a change point, as the
-/// configured one must), sharing the nominal and onset observers between them
-/// ([`ObserverBank::diagnose_each_onset`]): per source, the verdict of every trajectory, each
-/// with the seconds of the shared run.
+/// [`run_bank`] once per onset choice of `choices` (a source and its profile; all dating by a
+/// change point, as the configured one must), sharing the nominal and onset observers between
+/// them ([`ObserverBank::diagnose_each_onset`]): per choice, the verdict of every trajectory,
+/// each with the seconds of the shared run.
 pub fn run_bank_each_onset<M, I>(
     model: &M,
     input: &I,
     config: &BankConfig,
     diagnosed: usize,
     trajectories: &[&Trajectory],
-    sources: &[OnsetSource],
+    choices: &[OnsetChoice],
 ) -> Result<Vec<Vec<BankVerdict>>, ExperimentError>
 where
     M: DynamicsModel + Clone + Send + Sync,
@@ -167,7 +167,7 @@ where
 {
     let diagnose =
         |bank: &mut ObserverBank<M>, _: &Trajectory, x0: &[f64], u: &[&[f64]], z: &[&[f64]]| {
-            bank.diagnose_each_onset(x0, u, z, sources)
+            bank.diagnose_each_onset(x0, u, z, choices)
         };
     let runs = each_trajectory(
         model,
@@ -178,7 +178,7 @@ where
         diagnose,
         &|| {},
     )?;
-    let mut by_source: Vec<Vec<BankVerdict>> = (0..sources.len())
+    let mut by_source: Vec<Vec<BankVerdict>> = (0..choices.len())
         .map(|_| Vec::with_capacity(trajectories.len()))
         .collect();
     for (each, seconds) in runs {

@@ -370,6 +370,10 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
             .change_point_drift
             .map_or("–".to_string(), |d| d.to_string());
         let onset = kept.onset.map_or("–".to_string(), |o| serialized_name(&o));
+        let onset = match kept.onset_profile_span {
+            Some(span) => format!("{onset} ± {span} steps"),
+            None => onset,
+        };
         let _ = writeln!(
             s,
             "| {bank} | {candidates} | {clip} | {within} | {best:.4} | {} | {} | {} | {drift} | {onset} | {} | {:.4} ± {:.4} | {}/{} | {}/{} |",

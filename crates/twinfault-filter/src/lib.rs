@@ -11,8 +11,9 @@
 //! - [`ObserverBank`]: nominal, [`Mode::Stuck`] and [`Mode::StuckAugmented`] observers over a
 //!   trajectory, detection ([`detect`]: the nominal observer's windowed residual with a CUSUM
 //!   onset estimate, or, with augmented observers, a clipped likelihood-ratio CUSUM of the fault
-//!   observers against the nominal one), RMSE decision, MMAE mode probabilities ([`mmae`]);
-//!   [`OnlineBank`] does the same sample by sample.
+//!   observers against the nominal one), the stuck observers' onsets ([`OnsetSource`], refined
+//!   by maximum likelihood over candidate onsets with an [`OnsetProfile`]), RMSE decision, MMAE
+//!   mode probabilities ([`mmae`]); [`OnlineBank`] does the same sample by sample.
 //! - [`calibrate()`]: thresholds for a target false-alarm rate from healthy trajectories.
 //! - [`ProfiledModel`]: counts and times a model's transitions inside a bank, to tell the
 //!   model's share of the bank's time from the filters'.
@@ -96,8 +97,8 @@ mod profile;
 
 pub use bank::{
     AugmentedConfig, BankConfig, DecisionRule, Diagnosis, IsolationConfig, NominalStatistics,
-    ObserverBank, OffsetRestart, OnsetSource, ScoreConfig, Trace, ValidatedBankConfig,
-    priced_argmin,
+    ObserverBank, OffsetRestart, OnsetChoice, OnsetProfile, OnsetSource, ScoreConfig, Trace,
+    ValidatedBankConfig, priced_argmin,
 };
 pub use calibrate::{
     Calibration, CalibrationConfig, calibrate, empirical_quantile, log_score_prices,

@@ -67,6 +67,13 @@ impl<M: DynamicsModel> OnlineBank<M> {
                 "the online bank dates a fault at its alarm: it needs onset = \"detection\"",
             ));
         }
+        if !cfg.config().onset_profile.is_off() {
+            return Err(FilterError::config(
+                "onset_profile",
+                "the online bank holds its stuck observers from the alarm on; it cannot rerun \
+                 them from other onsets",
+            ));
+        }
         Ok(Self::from_engine(Engine::new(model, cfg)?))
     }
 

@@ -10,7 +10,8 @@ use nalgebra::DMatrix;
 use toy_arm::*;
 use twinfault_filter::{
     BankConfig, DetectionStatistic, Diagnosis, DynamicsModel, Ekf, FilterError, HoldValue, Mode,
-    ObserverBank, OnlineBank, OnsetSource, ProfiledModel, TransitionRequest,
+    ObserverBank, OnlineBank, OnsetChoice, OnsetProfile, OnsetSource, ProfiledModel,
+    TransitionRequest,
 };
 
 #[test]
@@ -502,51 +503,126 @@ fn per_observer_onsets_date_each_hypothesis_on_its_own_evidence() {
 
 #[test]
 fn one_run_per_onset_source_gives_each_sources_own_diagnosis() {
-    // The nominal and onset observers run once, the stuck observers once per source: bit for
-    // bit what a bank configured with each source gives alone, in any order of the sources.
+    // The nominal and onset observers run once, the stuck observers once per source (and per
+    // candidate onset of the profiles, shared between the profiles of one source): bit for bit
+    // what a bank configured with each choice gives alone, in any order of the choices.
     let mut cfg = base_config(BankConfig::standard_modes(3), vec![HoldValue::Command; 3]);
     cfg.onset = OnsetSource::LikelihoodChangePoint;
     cfg.detection.statistic = DetectionStatistic::TrajectoryRmse;
+    cfg.score.trim_fraction = 0.3;
+    cfg.score.window = 10;
     let cal = calibrate_on_healthy(&cfg);
     cal.apply(&mut cfg.detection).unwrap();
-    let sources = [
-        OnsetSource::PerObserverChangePoint,
-        OnsetSource::LikelihoodChangePoint,
-        OnsetSource::StuckAngleMatch,
+    let off = OnsetProfile::default();
+    let wide = OnsetProfile { span: 8, step: 4 };
+    let choice = |source, profile| OnsetChoice { source, profile };
+    let choices = [
+        choice(OnsetSource::PerObserverChangePoint, off),
+        choice(OnsetSource::LikelihoodChangePoint, off),
+        choice(OnsetSource::StuckAngleMatch, off),
+        choice(OnsetSource::LikelihoodChangePoint, wide),
+        choice(
+            OnsetSource::PerObserverChangePoint,
+            OnsetProfile { span: 4, step: 4 },
+        ),
+        choice(
+            OnsetSource::LikelihoodChangePoint,
+            OnsetProfile { span: 4, step: 4 },
+        ),
     ];
     let mut shared = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
-    let mut alone: Vec<ObserverBank<ServoArm>> = sources
+    let alone_cfg = |c: &OnsetChoice| BankConfig {
+        onset: c.source,
+        onset_profile: c.profile,
+        ..cfg.clone()
+    };
+    let mut alone: Vec<ObserverBank<ServoArm>> = choices
         .iter()
-        .map(|&onset| {
-            let c = BankConfig {
-                onset,
-                ..cfg.clone()
-            };
-            ObserverBank::new(ServoArm::new(true), &c).unwrap()
-        })
+        .map(|c| ObserverBank::new(ServoArm::new(true), &alone_cfg(c)).unwrap())
         .collect();
-    let mut differ = 0;
+    // The widest profile with another trim: its scores re-decided from the records.
+    let retrimmed = BankConfig {
+        score: twinfault_filter::ScoreConfig {
+            window: 10,
+            trim_fraction: 0.0,
+        },
+        ..alone_cfg(&choices[3])
+    };
+    let mut retrimmed = ObserverBank::new(ServoArm::new(true), &retrimmed).unwrap();
+    let (mut differ, mut refined, mut moved) = (0, 0, 0);
     for t in fixture().test.iter().step_by(3) {
         let each = shared
-            .diagnose_each_onset(&t.x0, &t.u, &t.z, &sources)
+            .diagnose_each_onset(&t.x0, &t.u, &t.z, &choices)
             .unwrap();
-        assert_eq!(each.len(), sources.len());
+        assert_eq!(each.len(), choices.len());
         for (d, bank) in each.iter().zip(&mut alone) {
             assert_eq!(*d, bank.diagnose(&t.x0, &t.u, &t.z).unwrap());
         }
         differ += usize::from(each[0].hold_values != each[2].hold_values);
-        // The bank itself keeps its configured source.
+        // A profile contains the estimate itself: no stuck observer scores worse refined, and
+        // each keeps one RMSE per candidate (5 for the widest).
+        let (plain, wide_d) = (&each[1], &each[3]);
+        for i in 1..4 {
+            assert!(wide_d.score[i] <= plain.score[i], "{i}: {wide_d:?}");
+            assert_eq!(wide_d.profile_rmse[i].len(), 5);
+        }
+        assert!(wide_d.profile_rmse[0].is_empty() && plain.profile_rmse.is_empty());
+        refined += usize::from(wide_d.score != plain.score);
+        moved += usize::from(wide_d.onset_estimate != plain.onset_estimate);
+        let other = retrimmed.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        assert_eq!(
+            wide_d.scores_with(&other_score()).unwrap(),
+            other.score,
+            "another trim picks its own best candidates"
+        );
+        // The bank itself keeps its configured choice.
         assert_eq!(shared.diagnose(&t.x0, &t.u, &t.z).unwrap(), each[1]);
     }
     assert!(differ > 0, "the sources give different holds");
+    assert!(refined > 0 && moved > 0, "the profile never moved an onset");
     // Only change-point sources share their onset observers.
+    let t = &fixture().test[0];
     let err = shared
-        .diagnose_each_onset(
-            &fixture().test[0].x0,
-            &fixture().test[0].u,
-            &fixture().test[0].z,
-            &[OnsetSource::EndOfRun],
-        )
+        .diagnose_each_onset(&t.x0, &t.u, &t.z, &[choice(OnsetSource::EndOfRun, off)])
         .unwrap_err();
     assert!(matches!(err, FilterError::InvalidConfig { field, .. } if field == "onset"));
+    // A profile needs a step, and the online bank cannot rerun its stuck observers.
+    let bad = OnsetProfile { span: 4, step: 0 };
+    let err = shared
+        .diagnose_each_onset(
+            &t.x0,
+            &t.u,
+            &t.z,
+            &[choice(OnsetSource::LikelihoodChangePoint, bad)],
+        )
+        .unwrap_err();
+    assert!(
+        matches!(err, FilterError::InvalidConfig { field, .. } if field == "onset_profile.step")
+    );
+    let online = BankConfig {
+        onset: OnsetSource::Detection,
+        onset_profile: wide,
+        ..cfg.clone()
+    };
+    assert!(OnlineBank::new(ServoArm::new(true), &online).is_err());
+}
+
+fn other_score() -> twinfault_filter::ScoreConfig {
+    twinfault_filter::ScoreConfig {
+        window: 10,
+        trim_fraction: 0.0,
+    }
+}
+
+#[test]
+fn onset_profile_offsets_run_outward_from_the_estimate() {
+    assert_eq!(OnsetProfile::default().offsets(), vec![0]);
+    assert_eq!(
+        OnsetProfile { span: 30, step: 15 }.offsets(),
+        vec![0, -15, 15, -30, 30]
+    );
+    assert_eq!(
+        OnsetProfile { span: 7, step: 3 }.offsets(),
+        vec![0, -3, 3, -6, 6]
+    );
 }

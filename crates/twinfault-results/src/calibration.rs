@@ -85,6 +85,10 @@ pub struct SelectionRow {
     /// Where the stuck observers' onset came from (banks dated by a change point only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub onset: Option<OnsetSource>,
+    /// Half-width (steps) of the onset's profile, when refined (see
+    /// `twinfault_filter::OnsetProfile`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub onset_profile_span: Option<usize>,
     /// Decision protocol.
     pub protocol: Protocol,
     /// The detector's statistic (detect-then-isolate only).

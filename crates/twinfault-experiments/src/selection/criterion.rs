@@ -124,7 +124,8 @@ pub(super) fn keep(rows: &[SelectionRow], criteria: &[(f64, f64)]) -> usize {
     let best = best_of(criteria);
     let bar = criteria[best].0 - criteria[best].1;
     // One onset for every stuck observer is simpler than one each, and one each from the change
-    // points simpler than one each matched to the stuck angle.
+    // points simpler than one each matched to the stuck angle; the estimate alone simpler than
+    // a profile around it, a narrow profile simpler than a wide one.
     // The protocols whose healthy false-alarm rate the calibration fixes come first: the
     // detector's level, then the prices; the plain lowest score last.
     let simplest = |r: &SelectionRow| {
@@ -144,6 +145,7 @@ pub(super) fn keep(rows: &[SelectionRow], criteria: &[(f64, f64)]) -> usize {
                     Some(OnsetSource::StuckAngleMatch) => 2.0,
                     _ => 0.0,
                 },
+                r.onset_profile_span.unwrap_or(0) as f64,
             ],
         )
     };

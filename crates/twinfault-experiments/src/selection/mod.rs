@@ -52,7 +52,7 @@
 use twinfault_data::Trajectory;
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, DetectionStatistic, Diagnosis, DynamicsModel, Mode,
-    NominalStatistics, OnsetSource, calibrate, log_score_prices,
+    NominalStatistics, OnsetChoice, OnsetProfile, OnsetSource, calibrate, log_score_prices,
 };
 
 use crate::error::ExperimentError;
@@ -85,6 +85,8 @@ pub struct GridPoint {
     pub change_point_drift: Option<f64>,
     /// Where the stuck observers' onset comes from (`None`: the bank's own).
     pub onset: Option<OnsetSource>,
+    /// Its refinement (`None`: the bank's own).
+    pub onset_profile: Option<OnsetProfile>,
 }
 
 /// What a selection needs besides the bank: the calibration runs and how they are split.
@@ -169,6 +171,9 @@ fn point_config(base: &BankConfig, q: &[f64], xyz_states: usize, point: &GridPoi
     }
     if let Some(o) = point.onset {
         cfg.onset = o;
+    }
+    if let Some(p) = point.onset_profile {
+        cfg.onset_profile = p;
     }
     cfg.detection.threshold = None;
     cfg.detection.trajectory_threshold = None;
@@ -387,8 +392,9 @@ where
     Ok((cfg, cal))
 }
 
-/// The grid points that share one bank run: those differing only in a change-point onset
-/// share the nominal and onset observers, and only the stuck observers run once per onset;
+/// The grid points that share one bank run: those differing only in a change-point onset (or
+/// its profile) share the nominal and onset observers, and only the stuck observers run once
+/// per onset (and candidate onset of its profiles);
 /// every other point runs alone. In grid order.
 fn run_groups(grid: &[GridPoint]) -> Vec<Vec<usize>> {
     let mut placed = vec![false; grid.len()];
@@ -439,6 +445,10 @@ fn say_group(
         let onset = p.onset.map_or(String::new(), |o| {
             format!(", onset {}", serialized_name(&o))
         });
+        let onset = match p.onset_profile {
+            Some(q) if !q.is_off() => format!("{onset} ± {} steps", q.span),
+            _ => onset,
+        };
         progress(&format!(
             "{name}: grid point {}/{} (joint factor {}, end-effector factor {}{drift}{onset}{note})",
             h + 1,
@@ -472,8 +482,14 @@ where
         let verdicts = run_bank(ctx.model, ctx.input, &cfg, m, runs, &|| {})?;
         return Ok(vec![diagnoses(verdicts)]);
     }
-    let sources: Vec<OnsetSource> = group.iter().filter_map(|&h| grid[h].onset).collect();
-    let each = run_bank_each_onset(ctx.model, ctx.input, &cfg, m, runs, &sources)?;
+    let choices: Vec<OnsetChoice> = group
+        .iter()
+        .map(|&h| OnsetChoice {
+            source: grid[h].onset.unwrap_or(cfg.onset),
+            profile: grid[h].onset_profile.unwrap_or(cfg.onset_profile),
+        })
+        .collect();
+    let each = run_bank_each_onset(ctx.model, ctx.input, &cfg, m, runs, &choices)?;
     Ok(each.into_iter().map(diagnoses).collect())
 }
 
@@ -537,11 +553,16 @@ mod tests {
             q_xyz_scale: 1.0,
             change_point_drift: None,
             onset,
+            onset_profile: None,
         };
         let (a, b) = (
             Some(OnsetSource::LikelihoodChangePoint),
             Some(OnsetSource::PerObserverChangePoint),
         );
+        let wide = GridPoint {
+            onset_profile: Some(OnsetProfile { span: 30, step: 15 }),
+            ..p(1.0, a)
+        };
         let grid = [
             p(1.0, a),
             p(2.0, a),
@@ -549,10 +570,11 @@ mod tests {
             p(2.0, b),
             p(1.0, None),
             p(1.0, None),
+            wide,
         ];
         assert_eq!(
             run_groups(&grid),
-            vec![vec![0, 2], vec![1, 3], vec![4], vec![5]]
+            vec![vec![0, 2, 6], vec![1, 3], vec![4], vec![5]]
         );
     }
 
@@ -592,6 +614,7 @@ mod tests {
             trim_fraction: 0.0,
             change_point_drift: None,
             onset: None,
+            onset_profile_span: None,
             protocol,
             statistic: None,
             criterion: f64::NAN,
@@ -657,6 +680,26 @@ mod tests {
             row(10.0, Protocol::DetectThenIsolate),
         ];
         assert_eq!(keep(&rows, &criteria(&flat, 1.0, all)), 2);
+    }
+
+    #[test]
+    fn the_estimated_onset_alone_is_simpler_than_a_profile_around_it() {
+        let flat = vec![(vec![0.5, 0.6], vec![true; 2]); 3];
+        let all = |_: &usize| true;
+        let with = |span: Option<usize>| SelectionRow {
+            onset_profile_span: span,
+            ..row(1.0, Protocol::PricedArgmin)
+        };
+        let rows = vec![with(Some(30)), with(Some(15)), with(None)];
+        assert_eq!(keep(&rows, &criteria(&flat, 1.0, all)), 2);
+        let rows = vec![with(Some(30)), with(Some(15))];
+        assert_eq!(keep(&rows, &criteria(&flat, 1.0, all)), 1);
+        // Far ahead, the wide profile is kept.
+        let ahead = vec![
+            (vec![0.9, 0.9], vec![true; 2]),
+            (vec![0.5, 0.6], vec![true; 2]),
+        ];
+        assert_eq!(keep(&rows, &criteria(&ahead, 1.0, all)), 0);
     }
 
     #[test]

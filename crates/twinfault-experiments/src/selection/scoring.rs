@@ -186,6 +186,7 @@ impl<'a> Scoring<'a> {
                     trim_fraction: trim,
                     change_point_drift: point.change_point_drift,
                     onset: point.onset,
+                    onset_profile_span: point.onset_profile.filter(|p| !p.is_off()).map(|p| p.span),
                     protocol,
                     statistic: (protocol == Protocol::DetectThenIsolate).then_some(self.statistic),
                     criterion: f64::NAN,

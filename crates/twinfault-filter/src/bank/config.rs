@@ -85,6 +85,64 @@ impl OnsetSource {
     }
 }
 
+/// The maximum-likelihood refinement of the plain stuck observers' onsets: each stuck observer
+/// runs from every candidate onset within `span` steps of its estimated one, `step` steps apart,
+/// and keeps the candidate its score ranks best (ties: the candidate nearest the estimate, the
+/// earlier one first). A generalized likelihood ratio over the onset, as Willsky and Jones date
+/// a jump: the change point of the onset observers is off by a few tenths of a second where
+/// their evidence builds slowly, and a stuck observer holds the command of its onset, which on
+/// a ramp changes with every step. The observer's records, hold value and onset are those of
+/// its best candidate; the diagnosis keeps every candidate's RMSE and window means, so that a
+/// score with another trim picks its own best candidate
+/// ([`Diagnosis::scores_with`](crate::Diagnosis::scores_with)). Not applied to a given onset.
+///
+/// In TOML: `{ span = 30, step = 15 }` (candidates at 0, −15, +15, −30, +30 steps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OnsetProfile {
+    /// Half-width of the candidates around the estimated onset, in steps (default: `0`, off).
+    pub span: usize,
+    /// Steps between candidates, ≥ 1 (default: `1`).
+    pub step: usize,
+}
+
+impl Default for OnsetProfile {
+    fn default() -> Self {
+        OnsetProfile { span: 0, step: 1 }
+    }
+}
+
+impl OnsetProfile {
+    /// Whether there is only the estimated onset itself.
+    pub fn is_off(&self) -> bool {
+        self.span == 0
+    }
+
+    /// The candidate offsets from the estimated onset, in the order ties are broken:
+    /// `0, −step, +step, −2·step, +2·step, …` within `±span`.
+    pub fn offsets(&self) -> Vec<isize> {
+        let step = self.step.max(1);
+        let mut out = vec![0];
+        let mut d = step;
+        while d <= self.span {
+            out.extend([-(d as isize), d as isize]);
+            d += step;
+        }
+        out
+    }
+}
+
+/// An onset source and its profile: one of the phase-2 runs that
+/// [`ObserverBank::diagnose_each_onset`](crate::ObserverBank::diagnose_each_onset) shares one
+/// phase 1 between.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OnsetChoice {
+    /// Where the estimated onset comes from.
+    pub source: OnsetSource,
+    /// Its refinement.
+    pub profile: OnsetProfile,
+}
+
 /// The extra state of [`Mode::StuckAugmented`] observers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -178,6 +236,9 @@ pub struct BankConfig {
     pub detection: DetectionConfig,
     /// Where the plain stuck observers' onset comes from (default: `"detection"`).
     pub onset: OnsetSource,
+    /// The maximum-likelihood refinement of that onset (default: off; see [`OnsetProfile`]).
+    #[serde(skip_serializing_if = "OnsetProfile::is_off")]
+    pub onset_profile: OnsetProfile,
     /// Early isolation in online mode (default: see [`IsolationConfig`]).
     pub isolation: IsolationConfig,
     /// Decision rule (default: `"threshold"`).
@@ -377,6 +438,18 @@ impl BankConfig {
                 "detection.statistic",
                 "\"likelihood_ratio\" needs a fault observer that runs from the first step \
                  (a stuck_augmented or offset_augmented mode, or onset = \"likelihood_change_point\")",
+            ));
+        }
+        if !self.onset_profile.is_off() && self.onset_profile.step == 0 {
+            return Err(FilterError::config(
+                "onset_profile.step",
+                "must be at least 1 step",
+            ));
+        }
+        if !self.onset_profile.is_off() && !plain_stuck {
+            return Err(FilterError::config(
+                "onset_profile",
+                "refines the plain stuck observers' onsets, and there is no stuck mode",
             ));
         }
         let iso = &self.isolation;

@@ -122,17 +122,41 @@ pub struct Diagnosis {
     /// [`DecisionRule::PricedArgmin`] adds.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub prices: Vec<f64>,
+    /// Per observer, the RMSE of every candidate onset of its [`OnsetProfile`] refinement
+    /// (empty for an observer that was not refined; empty altogether when none was).
+    ///
+    /// [`OnsetProfile`]: crate::OnsetProfile
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub profile_rmse: Vec<Vec<f64>>,
+    /// Per observer, the window means of every candidate onset, as `profile_rmse`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub profile_window_means: Vec<Vec<Vec<f64>>>,
 }
 
 impl Diagnosis {
     /// The observers' scores under `score`, from the recorded window means: equal, bit for bit,
     /// to the `score` the bank would have given with that configuration. Fails when `score`
     /// asks for another window than the bank ran with, or is invalid.
+    ///
+    /// An observer whose onset was refined ([`OnsetProfile`](crate::OnsetProfile)) scores as
+    /// its best candidate under `score`, as the bank configured with `score` would have chosen.
     pub fn scores_with(&self, score: &ScoreConfig) -> Result<Vec<f64>, FilterError> {
         score.check()?;
+        let refined = |i: usize| self.profile_rmse.get(i).filter(|c| !c.is_empty());
+        let best = |values: &mut dyn Iterator<Item = f64>| {
+            // The first of the lowest, as the bank picks its candidate.
+            values
+                .reduce(|b, v| if nan_as_inf(v) < nan_as_inf(b) { v } else { b })
+                .unwrap_or(f64::NAN)
+        };
         if score.trim_fraction == 0.0 {
             // The untrimmed score is the whole-trajectory RMSE, computed the same way.
-            return Ok(self.rmse.clone());
+            return Ok((0..self.rmse.len())
+                .map(|i| match refined(i) {
+                    Some(c) => best(&mut c.iter().copied()),
+                    None => self.rmse[i],
+                })
+                .collect());
         }
         if score.window != self.score_window || self.window_means.len() != self.modes.len() {
             return Err(FilterError::config(
@@ -149,7 +173,11 @@ impl Diagnosis {
         Ok(self
             .window_means
             .iter()
-            .map(|means| score.trimmed(means.clone()))
+            .enumerate()
+            .map(|(i, means)| match self.profile_window_means.get(i) {
+                Some(c) if !c.is_empty() => best(&mut c.iter().map(|m| score.trimmed(m.clone()))),
+                _ => score.trimmed(means.clone()),
+            })
             .collect())
     }
 

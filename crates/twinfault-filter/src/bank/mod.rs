@@ -33,8 +33,8 @@ mod isolation;
 mod score;
 
 pub use config::{
-    AugmentedConfig, BankConfig, DecisionRule, IsolationConfig, OffsetRestart, OnsetSource,
-    ValidatedBankConfig,
+    AugmentedConfig, BankConfig, DecisionRule, IsolationConfig, OffsetRestart, OnsetChoice,
+    OnsetProfile, OnsetSource, ValidatedBankConfig,
 };
 pub use diagnosis::{Diagnosis, NominalStatistics, Trace, priced_argmin};
 pub(crate) use engine::{Engine, check_sample};
@@ -215,25 +215,33 @@ impl<M: DynamicsModel> ObserverBank<M> {
         known_onset: Option<usize>,
     ) -> Result<Diagnosis, FilterError> {
         self.run_main(x0, steps, sample)?;
-        let source = self.engine.cfg.raw.onset;
-        Ok(self.run_held(steps, sample, known_onset, source))
+        let raw = &self.engine.cfg.raw;
+        let choice = OnsetChoice {
+            source: raw.onset,
+            profile: raw.onset_profile,
+        };
+        let mut out =
+            self.run_held(steps, sample, known_onset, choice.source, &[choice.profile])?;
+        Ok(out.remove(0))
     }
 
-    /// [`diagnose`](Self::diagnose) once per onset source of `sources`, each diagnosis bit for
-    /// bit that of this bank configured with that source: what does not depend on the onset
-    /// (the nominal and onset observers, the detector) runs once, the plain stuck observers once
-    /// per source. Every source, and the configured one, must date by a change point
-    /// ([`OnsetSource::uses_onset_observers`]), so that they share the onset observers.
+    /// [`diagnose`](Self::diagnose) once per onset choice of `choices` (a source and its
+    /// [`OnsetProfile`]), each diagnosis bit for bit that of this bank configured with that
+    /// choice: what does not depend on the onset (the nominal and onset observers, the
+    /// detector) runs once, the plain stuck observers once per source and candidate onset
+    /// (choices with the same source share their candidates). Every source, and the configured
+    /// one, must date by a change point ([`OnsetSource::uses_onset_observers`]), so that they
+    /// share the onset observers.
     pub fn diagnose_each_onset<U: AsRef<[f64]>, Z: AsRef<[f64]>>(
         &mut self,
         x0: &[f64],
         inputs: &[U],
         measurements: &[Z],
-        sources: &[OnsetSource],
+        choices: &[OnsetChoice],
     ) -> Result<Vec<Diagnosis>, FilterError> {
         let configured = self.engine.cfg.raw.onset;
-        if let Some(s) = std::iter::once(&configured)
-            .chain(sources)
+        if let Some(s) = std::iter::once(configured)
+            .chain(choices.iter().map(|c| c.source))
             .find(|s| !s.uses_onset_observers())
         {
             return Err(FilterError::config(
@@ -241,18 +249,36 @@ impl<M: DynamicsModel> ObserverBank<M> {
                 format!("onsets are shared only between change-point sources, got {s:?}"),
             ));
         }
+        if let Some(c) = choices.iter().find(|c| c.profile.step == 0) {
+            return Err(FilterError::config(
+                "onset_profile.step",
+                format!("must be at least 1 step, got {:?}", c.profile),
+            ));
+        }
         let sample = |k: usize| (inputs[k].as_ref(), measurements[k].as_ref());
         self.check_trajectory(inputs.len(), measurements.len(), sample)?;
         let steps = inputs.len();
         self.run_main(x0, steps, sample)?;
-        let mut out = Vec::with_capacity(sources.len());
-        for (i, &source) in sources.iter().enumerate() {
-            if i > 0 {
+        let mut out: Vec<Option<Diagnosis>> = vec![None; choices.len()];
+        let mut first = true;
+        for (i, c) in choices.iter().enumerate() {
+            if out[i].is_some() {
+                continue;
+            }
+            let same: Vec<usize> = (i..choices.len())
+                .filter(|&j| choices[j].source == c.source)
+                .collect();
+            let profiles: Vec<OnsetProfile> = same.iter().map(|&j| choices[j].profile).collect();
+            if !first {
                 self.engine.restart_stuck()?;
             }
-            out.push(self.run_held(steps, sample, None, source));
+            first = false;
+            let diagnoses = self.run_held(steps, sample, None, c.source, &profiles)?;
+            for (j, d) in same.into_iter().zip(diagnoses) {
+                out[j] = Some(d);
+            }
         }
-        Ok(out)
+        Ok(out.into_iter().flatten().collect())
     }
 
     /// Phase 1: the nominal and augmented observers, the detector on the nominal residuals, and
@@ -276,16 +302,17 @@ impl<M: DynamicsModel> ObserverBank<M> {
 
     /// Phase 2: the plain stuck observers held from the onset `known_onset`, else from
     /// `source`'s (by the detection: from step 0 when healthy, so that every RMSE is reported),
-    /// the online isolation rule replayed on the records, and the verdict.
+    /// refined by each of `profiles` in turn (not a known onset), the online isolation rule
+    /// replayed on the records, and the verdict: one per profile.
     fn run_held<'a>(
         &mut self,
         steps: usize,
         sample: impl Fn(usize) -> (&'a [f64], &'a [f64]) + Copy,
         known_onset: Option<usize>,
         source: OnsetSource,
-    ) -> Diagnosis {
+        profiles: &[OnsetProfile],
+    ) -> Result<Vec<Diagnosis>, FilterError> {
         let e = &mut self.engine;
-        let detection = e.detector.detection();
         let onset = e.end_onset(known_onset, source);
         if known_onset.is_some() || source != OnsetSource::Detection {
             e.stuck_onset = Some(onset);
@@ -293,8 +320,33 @@ impl<M: DynamicsModel> ObserverBank<M> {
         let onsets: Vec<usize> = (0..e.obs.len())
             .map(|i| e.observer_onset(i, onset, known_onset, source, |k| sample(k).0))
             .collect();
-        e.run_stuck(|i| onsets[i], steps - 1, sample);
-        if let Some(d) = detection {
+        if known_onset.is_some() || profiles.iter().all(OnsetProfile::is_off) {
+            e.run_stuck(|i| onsets[i], steps - 1, sample);
+            let d = self.verdict(steps, onset, source);
+            return Ok(vec![d; profiles.len()]);
+        }
+        let mut offsets: Vec<isize> = Vec::new();
+        for p in profiles {
+            for d in p.offsets() {
+                if !offsets.contains(&d) {
+                    offsets.push(d);
+                }
+            }
+        }
+        let candidates = e.run_candidates(&onsets, &offsets, steps, sample)?;
+        let mut out = Vec::with_capacity(profiles.len());
+        for &p in profiles {
+            self.engine.install_best(&candidates, p);
+            out.push(self.verdict(steps, onset, source));
+        }
+        Ok(out)
+    }
+
+    /// The online isolation rule replayed on the plain stuck observers' records (held from
+    /// `onset`, or from their own refined onsets), and the verdict.
+    fn verdict(&mut self, steps: usize, onset: usize, source: OnsetSource) -> Diagnosis {
+        let e = &mut self.engine;
+        if let Some(d) = e.detector.detection() {
             let visible = &e.obs[..e.visible];
             e.tracker.init(visible, onset, d.step);
             let iso = e.cfg.raw.isolation.clone();

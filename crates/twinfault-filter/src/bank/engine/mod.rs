@@ -6,6 +6,7 @@
 //! records into a [`Diagnosis`](crate::Diagnosis).
 
 mod history;
+mod refine;
 mod step;
 mod verdict;
 
@@ -37,6 +38,9 @@ pub(crate) struct Observer<Mem> {
     hold: Option<f64>,
     trace_z: Vec<f64>,
     trace_x: Vec<f64>,
+    /// A refined plain stuck observer's candidates (see [`OnsetProfile`](crate::OnsetProfile)):
+    /// per candidate, its RMSE and window means; empty when not refined.
+    profile: Vec<(f64, Vec<f64>)>,
 }
 
 impl<Mem: Clone> Observer<Mem> {
@@ -51,6 +55,7 @@ impl<Mem: Clone> Observer<Mem> {
         self.diverged = None;
         self.failure = None;
         self.hold = None;
+        self.profile.clear();
         self.trace_s = f64::NAN;
         self.onset = if matches!(self.mode, Mode::Stuck { .. }) {
             usize::MAX
@@ -93,6 +98,8 @@ pub(crate) struct Engine<M: DynamicsModel> {
     /// The onset the plain stuck observers held from, when it did not come from an alarm (an
     /// [`OnsetSource`](crate::OnsetSource) other than `detection`, or a given onset).
     pub(super) stuck_onset: Option<usize>,
+    /// Whether the plain stuck observers' onsets were refined (each has its own).
+    pub(super) refined: bool,
     /// Per observer, its batched transition of the coming step.
     slots: Vec<Slot<M::Memory>>,
     /// Whether to batch the observers' transitions: exact Jacobians are configured and the model
@@ -199,6 +206,7 @@ impl<M: DynamicsModel> Engine<M> {
                 hold: None,
                 trace_z: Vec::new(),
                 trace_x: Vec::new(),
+                profile: Vec::new(),
             });
         }
         let detector = ResidualDetector::new(&raw.detection)?;
@@ -227,6 +235,7 @@ impl<M: DynamicsModel> Engine<M> {
             slots: (0..all_modes.len()).map(|_| Slot::new(n, m)).collect(),
             visible: modes,
             stuck_onset: None,
+            refined: false,
             batching: raw.ekf.jacobian.exact,
             rec_x: vec![0.0; n + 1],
             rec_dx: DMatrix::zeros(n + 1, n + 1),
@@ -255,6 +264,7 @@ impl<M: DynamicsModel> Engine<M> {
         }
         self.slots.iter_mut().for_each(Slot::clear);
         self.stuck_onset = None;
+        self.refined = false;
         self.history.len = 0;
         self.detector.reset();
         self.tracker.reset();
@@ -271,6 +281,15 @@ impl<M: DynamicsModel> Engine<M> {
     /// transitions, the isolation tracker, the held onset) to where [`reset`](Self::reset) left
     /// them, so that phase 2 can run again after phase 1 with another onset.
     pub(crate) fn restart_stuck(&mut self) -> Result<(), FilterError> {
+        self.restart_stuck_observers()?;
+        self.stuck_onset = None;
+        self.refined = false;
+        self.tracker.reset();
+        Ok(())
+    }
+
+    /// The plain stuck observers alone back to where [`reset`](Self::reset) left them.
+    fn restart_stuck_observers(&mut self) -> Result<(), FilterError> {
         for o in &mut self.obs {
             if !matches!(o.mode, Mode::Stuck { .. }) {
                 continue;
@@ -278,8 +297,6 @@ impl<M: DynamicsModel> Engine<M> {
             o.restart(&self.x0, self.model.initial_memory())?;
         }
         self.slots.iter_mut().for_each(Slot::clear);
-        self.stuck_onset = None;
-        self.tracker.reset();
         Ok(())
     }
 

@@ -168,6 +168,9 @@ impl<M: DynamicsModel> Engine<M> {
                 // Each stuck observer has its own; the diagnosis is dated by the best one's.
                 Some(best_stuck.map_or(common, |i| visible[i].onset))
             }
+            (_, Some(common)) if self.refined => {
+                Some(best_stuck.map_or(common, |i| visible[i].onset))
+            }
             (_, onset) => onset.or(detection.map(|d| d.onset_estimate)),
         };
         let (isolation_step, isolated_mode) = match (detected, self.tracker.result) {
@@ -216,6 +219,22 @@ impl<M: DynamicsModel> Engine<M> {
                 .collect(),
             score_window: self.cfg.raw.score.window,
             prices: self.cfg.raw.prices.clone(),
+            profile_rmse: if self.refined {
+                visible
+                    .iter()
+                    .map(|o| o.profile.iter().map(|c| c.0).collect())
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            profile_window_means: if self.refined {
+                visible
+                    .iter()
+                    .map(|o| o.profile.iter().map(|c| c.1.clone()).collect())
+                    .collect()
+            } else {
+                Vec::new()
+            },
             modes,
         };
         diagnosis.predicted = diagnosis.decide(self.cfg.raw.decision);
