@@ -276,6 +276,45 @@ fn training_is_deterministic_and_reload_is_bit_identical() {
 }
 
 #[test]
+fn threads_split_the_batch_and_sum_its_gradient() {
+    // Two and three shares of a batch of 5 (shares of 3+2, 2+2+1): deterministic, and the same
+    // training as one thread up to rounding (the shares' weighted gradients sum to the batch's).
+    let data = synthetic::dataset(&[0], 12, 120, 3);
+    let one = SurrogateConfig {
+        batch_size: 5,
+        ..small_config()
+    };
+    let (_, r1) = train_surrogate(&data, DIAGNOSED, &one).unwrap();
+    for threads in [2, 3] {
+        let config = SurrogateConfig {
+            train_threads: threads,
+            ..one.clone()
+        };
+        let (a, ra) = train_surrogate(&data, DIAGNOSED, &config).unwrap();
+        let (_, rb) = train_surrogate(&data, DIAGNOSED, &config).unwrap();
+        let losses = |r: &twinfault_learn::surrogate::TrainReport| -> Vec<f64> {
+            r.history
+                .iter()
+                .flat_map(|e| [e.train_loss, e.val_loss])
+                .collect()
+        };
+        assert_eq!(losses(&ra), losses(&rb), "{threads} threads: deterministic");
+        for (x, y) in losses(&ra).iter().zip(losses(&r1)) {
+            assert!(
+                (x - y).abs() <= 1e-3 * y.abs(),
+                "{threads} threads: {x} vs {y}"
+            );
+        }
+        assert_eq!(a.config().train_threads, threads);
+    }
+    let bad = SurrogateConfig {
+        train_threads: 0,
+        ..small_config()
+    };
+    assert!(bad.check().is_err());
+}
+
+#[test]
 fn trained_surrogate_beats_the_hold_baseline_on_synthetic_data() {
     let train = synthetic::dataset(&[0], 48, 400, 21);
     let test = synthetic::dataset(&[0], 6, 400, 99);

@@ -52,6 +52,13 @@ pub struct SurrogateConfig {
     /// Wall-clock guard: training stops after the first epoch that ends past this many seconds,
     /// keeping the best model so far (default: `540.0`).
     pub max_train_seconds: f64,
+    /// Threads each batch is split over: every thread computes the gradient of its share of the
+    /// trajectories on its own copy of the network, and the shares' gradients, weighted by their
+    /// size, are summed before the one optimizer step — the batch's gradient, up to rounding. `1`
+    /// is the single-threaded training. Part of the configuration, not of the machine (no
+    /// `--threads` changes it), because the rounding, and so the trained model, depends on it
+    /// (default: `1`).
+    pub train_threads: usize,
     /// Hide the progress bar (default: `false`).
     pub quiet: bool,
 }
@@ -72,6 +79,7 @@ impl Default for SurrogateConfig {
             validation_fraction: 0.2,
             seed: 0,
             max_train_seconds: 540.0,
+            train_threads: 1,
             quiet: false,
         }
     }
@@ -129,6 +137,13 @@ impl SurrogateConfig {
                 "validation_fraction",
                 self.validation_fraction,
                 "(0, 1)",
+            ));
+        }
+        if !(1..=64).contains(&self.train_threads) {
+            return Err(LearnError::config(
+                "train_threads",
+                self.train_threads,
+                "1..=64",
             ));
         }
         if self.max_train_seconds.is_nan() || self.max_train_seconds <= 0.0 {

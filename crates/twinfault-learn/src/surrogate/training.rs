@@ -20,7 +20,8 @@ use std::time::Instant;
 
 use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::{AdamConfig, GradientsAccumulator, GradientsParams};
+use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::seq::SliceRandom;
@@ -177,7 +178,50 @@ pub fn train_surrogate(
         let (mut sum1, mut sum_r, mut weight) = (0.0, 0.0, 0.0);
         for group in order.chunks(config.batch_size) {
             let first = rng.random_range(1..=config.rollout_steps);
-            for (k0, len, batch) in chunks(&train_prep, group, config.rollout_steps, first, n, m) {
+            let steps = group_steps(&train_prep, group);
+            if config.train_threads > 1 && group.len() > 1 {
+                let parts = shares(group, config.train_threads);
+                let mut carries: Vec<Option<Vec<crate::lstm::CellState>>> = vec![None; parts.len()];
+                let mut each: Vec<_> = parts
+                    .iter()
+                    .map(|p| chunks(&train_prep, p, steps, config.rollout_steps, first, n, m))
+                    .collect();
+                // Every share has the same chunks (the group's shortest trajectory bounds them).
+                while let Some(batches) = each
+                    .iter_mut()
+                    .map(Iterator::next)
+                    .collect::<Option<Vec<_>>>()
+                {
+                    let mut acc = GradientsAccumulator::<SurrogateNet>::new();
+                    let results = share_gradients(
+                        &net,
+                        &out_train,
+                        &batches,
+                        &mut carries,
+                        group.len(),
+                        config,
+                        n,
+                        m,
+                        &device,
+                    );
+                    for (grads, (one_step, rollout), (_, len, batch)) in results
+                        .into_iter()
+                        .zip(&batches)
+                        .map(|(r, b)| (r.0, r.1, b))
+                    {
+                        let w = (len * batch.batch) as f64;
+                        sum1 += w * one_step;
+                        sum_r += w * rollout;
+                        weight += w;
+                        acc.accumulate(&net, grads);
+                    }
+                    net = optim.step(config.learning_rate, net, acc.grads());
+                }
+                continue;
+            }
+            for (k0, len, batch) in
+                chunks(&train_prep, group, steps, config.rollout_steps, first, n, m)
+            {
                 let (loss, carried) = chunk_loss(
                     &net,
                     &out_train,
@@ -268,18 +312,89 @@ fn memory_for(
     if k0 == 1 { None } else { carry.take() }
 }
 
-/// The chunks of a group of trajectories, run together up to the shortest one: `(first step,
-/// length, batch)`, the first chunk `first` steps long, the others `len` (the last may be
-/// shorter).
+/// The steps a group of trajectories runs together: its shortest one's.
+fn group_steps(prepared: &[Prepared], group: &[usize]) -> usize {
+    group.iter().map(|&i| prepared[i].steps).min().unwrap_or(0)
+}
+
+/// `group` cut into at most `threads` contiguous shares, the first ones one larger when it does
+/// not divide evenly.
+fn shares(group: &[usize], threads: usize) -> Vec<&[usize]> {
+    let k = threads.min(group.len()).max(1);
+    let (base, extra) = (group.len() / k, group.len() % k);
+    let mut out = Vec::with_capacity(k);
+    let mut at = 0;
+    for i in 0..k {
+        let size = base + usize::from(i < extra);
+        out.push(&group[at..at + size]);
+        at += size;
+    }
+    out
+}
+
+/// One chunk of every share of a batch, each on its own thread and its own fork of `net`: per
+/// share, the gradient of its loss weighted by its share of the `batch` trajectories (so that
+/// the shares' gradients sum to the batch's) and its one-step and rollout losses. Each share's
+/// carried memory is taken from and put back into `carries`.
+#[allow(clippy::too_many_arguments)]
+fn share_gradients(
+    net: &SurrogateNet,
+    out: &OutputTensors,
+    batches: &[(usize, usize, WindowBatch)],
+    carries: &mut [Option<Vec<crate::lstm::CellState>>],
+    batch: usize,
+    config: &SurrogateConfig,
+    n: usize,
+    m: usize,
+    device: &Device,
+) -> Vec<(GradientsParams, (f64, f64))> {
+    let results: Vec<_> = std::thread::scope(|s| {
+        let handles: Vec<_> = batches
+            .iter()
+            .zip(carries.iter_mut())
+            .map(|((k0, _, b), carry)| {
+                let memory = memory_for(*k0, carry);
+                let share = net.clone().fork(device);
+                s.spawn(move || {
+                    let (loss, carried) = chunk_loss(&share, out, b, memory, n, m, device);
+                    let weight = b.batch as f64 / batch as f64;
+                    let total = (loss.one_step.clone()
+                        + loss.rollout.clone().mul_scalar(config.rollout_weight))
+                    .mul_scalar(weight);
+                    let grads = GradientsParams::from_grads(total.backward(), &share);
+                    let one_step = f64::from(loss.one_step.into_scalar::<f32>());
+                    let rollout = f64::from(loss.rollout.into_scalar::<f32>());
+                    (grads, (one_step, rollout), carried)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a training share panicked"))
+            .collect()
+    });
+    results
+        .into_iter()
+        .zip(carries.iter_mut())
+        .map(|((grads, losses, carried), carry)| {
+            *carry = Some(carried);
+            (grads, losses)
+        })
+        .collect()
+}
+
+/// The chunks of a group of trajectories, run together for `steps` steps (at most the shortest
+/// one's): `(first step, length, batch)`, the first chunk `first` steps long, the others `len`
+/// (the last may be shorter).
 fn chunks<'a>(
     prepared: &'a [Prepared],
     group: &'a [usize],
+    steps: usize,
     len: usize,
     first: usize,
     n: usize,
     m: usize,
 ) -> impl Iterator<Item = (usize, usize, WindowBatch)> + 'a {
-    let steps = group.iter().map(|&i| prepared[i].steps).min().unwrap_or(0);
     let mut k0 = 1;
     let mut size = first.min(len);
     std::iter::from_fn(move || {
@@ -314,6 +429,7 @@ fn evaluate(
         for (k0, len, batch) in chunks(
             prepared,
             group,
+            group_steps(prepared, group),
             config.rollout_steps,
             config.rollout_steps,
             n,
