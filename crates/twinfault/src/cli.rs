@@ -15,7 +15,9 @@ use twinfault_experiments::{Shard, Stage};
 pub(crate) struct Cli {
     #[command(subcommand)]
     pub(crate) command: Command,
-    /// Worker threads for the banks, the twin and training (default: one per core).
+    /// Worker threads for the banks, the twin and the networks' tensor kernels (default: one per
+    /// core). The surrogate's training threads are `surrogate.train_threads` in the
+    /// configuration, since the trained model depends on them.
     #[arg(long, global = true, value_name = "N")]
     pub(crate) threads: Option<usize>,
     /// How progress lines on stderr are written: `text`, or `json` (one JSON object per line:
