@@ -315,6 +315,38 @@ fn threads_split_the_batch_and_sum_its_gradient() {
 }
 
 #[test]
+fn an_annealed_rate_trains_the_first_epoch_as_the_constant_one_and_then_departs() {
+    let data = synthetic::dataset(&[0], 8, 120, 5);
+    let constant = SurrogateConfig {
+        epochs: 3,
+        patience: 10,
+        ..small_config()
+    };
+    let annealed = SurrogateConfig {
+        final_lr_fraction: 0.1,
+        ..constant.clone()
+    };
+    let (_, rc) = train_surrogate(&data, DIAGNOSED, &constant).unwrap();
+    let (a, ra) = train_surrogate(&data, DIAGNOSED, &annealed).unwrap();
+    let bits =
+        |e: &twinfault_learn::surrogate::EpochStats| [e.train_loss, e.val_loss].map(f64::to_bits);
+    assert_eq!(
+        bits(&ra.history[0]),
+        bits(&rc.history[0]),
+        "epoch 1 runs at the full rate"
+    );
+    for epoch in 1..3 {
+        assert_ne!(
+            bits(&ra.history[epoch]),
+            bits(&rc.history[epoch]),
+            "epoch {}",
+            epoch + 1
+        );
+    }
+    assert_eq!(a.config().final_lr_fraction, 0.1, "saved with the model");
+}
+
+#[test]
 fn trained_surrogate_beats_the_hold_baseline_on_synthetic_data() {
     let train = synthetic::dataset(&[0], 48, 400, 21);
     let test = synthetic::dataset(&[0], 6, 400, 99);

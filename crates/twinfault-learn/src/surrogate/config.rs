@@ -34,6 +34,11 @@ pub struct SurrogateConfig {
     pub batch_size: usize,
     /// Adam learning rate (default: `0.002`).
     pub learning_rate: f64,
+    /// The learning rate at the last epoch as a fraction of `learning_rate`: the rate falls
+    /// from `learning_rate` at the first epoch to this fraction of it at epoch `epochs` along a
+    /// half cosine (Loshchilov & Hutter's annealing without restarts), so a fixed epoch budget
+    /// ends on small steps; `1` keeps the rate constant (default: `1.0`).
+    pub final_lr_fraction: f64,
     /// Gradient-norm clipping threshold, 0 for none (default: `1.0`).
     pub grad_clip: f64,
     /// Chunk length of truncated back-propagation through time, and horizon of the closed-loop
@@ -72,6 +77,7 @@ impl Default for SurrogateConfig {
             epochs: 60,
             batch_size: 32,
             learning_rate: 0.002,
+            final_lr_fraction: 1.0,
             grad_clip: 1.0,
             rollout_steps: 100,
             rollout_weight: 1.0,
@@ -109,6 +115,13 @@ impl SurrogateConfig {
                 "learning_rate",
                 self.learning_rate,
                 "(0, 1]",
+            ));
+        }
+        if !(self.final_lr_fraction > 0.0 && self.final_lr_fraction <= 1.0) {
+            return Err(LearnError::config(
+                "final_lr_fraction",
+                self.final_lr_fraction,
+                "(0, 1] (1 = constant)",
             ));
         }
         if !(self.grad_clip >= 0.0 && self.grad_clip.is_finite()) {
@@ -155,6 +168,19 @@ impl SurrogateConfig {
         }
         Ok(())
     }
+
+    /// The learning rate of epoch `epoch` (1-based) under the schedule of
+    /// [`final_lr_fraction`](Self::final_lr_fraction): exactly `learning_rate` at every epoch
+    /// when the fraction is 1.
+    pub fn epoch_learning_rate(&self, epoch: usize) -> f64 {
+        if self.final_lr_fraction == 1.0 || self.epochs <= 1 {
+            return self.learning_rate;
+        }
+        let progress = (epoch.clamp(1, self.epochs) - 1) as f64 / (self.epochs - 1) as f64;
+        let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress).cos());
+        let f = self.final_lr_fraction;
+        self.learning_rate * (f + (1.0 - f) * cosine)
+    }
 }
 
 #[cfg(test)]
@@ -177,5 +203,34 @@ mod tests {
         assert_eq!(parsed.hidden_size, 32);
         assert_eq!(parsed.layers, 1);
         assert!(serde_json::from_str::<SurrogateConfig>(r#"{"hiden_size": 32}"#).is_err());
+        let bad = SurrogateConfig {
+            final_lr_fraction: 0.0,
+            ..Default::default()
+        };
+        assert!(
+            bad.check()
+                .unwrap_err()
+                .to_string()
+                .contains("final_lr_fraction")
+        );
+    }
+
+    #[test]
+    fn the_learning_rate_anneals_from_the_first_to_the_last_epoch() {
+        let constant = SurrogateConfig::default();
+        for epoch in 1..=constant.epochs {
+            assert_eq!(constant.epoch_learning_rate(epoch), constant.learning_rate);
+        }
+        let cosine = SurrogateConfig {
+            epochs: 11,
+            final_lr_fraction: 0.1,
+            ..Default::default()
+        };
+        let rates: Vec<f64> = (1..=11).map(|e| cosine.epoch_learning_rate(e)).collect();
+        assert_eq!(rates[0], cosine.learning_rate);
+        assert!((rates[10] - 0.1 * cosine.learning_rate).abs() < 1e-15);
+        // Halfway, halfway between the two rates.
+        assert!((rates[5] - 0.55 * cosine.learning_rate).abs() < 1e-15);
+        assert!(rates.windows(2).all(|w| w[1] < w[0]), "{rates:?}");
     }
 }

@@ -172,6 +172,7 @@ pub fn train_surrogate(
     let mut since_best = 0;
     let mut stopped = StopReason::Epochs;
     for epoch in 1..=config.epochs {
+        let learning_rate = config.epoch_learning_rate(epoch);
         let mut carry = None;
         let mut order: Vec<usize> = (0..train_prep.len()).collect();
         order.shuffle(&mut rng);
@@ -215,7 +216,7 @@ pub fn train_surrogate(
                         weight += w;
                         acc.accumulate(&net, grads);
                     }
-                    net = optim.step(config.learning_rate, net, acc.grads());
+                    net = optim.step(learning_rate, net, acc.grads());
                 }
                 continue;
             }
@@ -239,7 +240,7 @@ pub fn train_surrogate(
                 sum_r += w * f64::from(loss.rollout.into_scalar::<f32>());
                 weight += w;
                 let grads = GradientsParams::from_grads(total.backward(), &net);
-                net = optim.step(config.learning_rate, net, grads);
+                net = optim.step(learning_rate, net, grads);
             }
         }
         let (train_one_step, train_rollout) = (sum1 / weight, sum_r / weight);
