@@ -222,6 +222,22 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &with("[bank.calibration]\nfalse_alarm_rate = 1.5"),
             &["false_alarm_rate"],
         ),
+        // The offset gate judges movements: it needs a clip >= 0 and offsets restarted per movement.
+        (
+            &with("[bank]\noffset_gate_clip = -1.0"),
+            &["bank.offset_gate_clip", ">= 0"],
+        ),
+        (
+            &with("[bank]\noffset_gate_clip = 5.0"),
+            &["bank.offset_gate_clip", "offset_restart = \"movement\""],
+        ),
+        (
+            &with(
+                "[bank.filter.augmented]\noffset_restart = \"movement\"\n\
+                 offset_gate = { magnitude = [0.2, 0.1], clip = 5.0 }",
+            ),
+            &["offset_gate.magnitude", "0 <= a < b"],
+        ),
     ];
     assert!(cases.len() >= 10);
     for (toml, parts) in cases {

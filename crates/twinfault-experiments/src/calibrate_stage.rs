@@ -117,6 +117,22 @@ where
 /// Estimates the surrogate's process noise and the measurement noise from twin data, then
 /// calibrates and selects every bank on the twin calibration split (thresholds on its healthy
 /// runs, process-noise factor and decision rule on all of it).
+/// The offset observers' movement gate of `[bank] offset_gate_clip` (`None` at 0): the fault's
+/// magnitude is the twin's, `faults.offset_units` in radians.
+fn offset_gate(
+    clip: f64,
+    faults: &twinfault_twin::FaultConfig,
+) -> Option<twinfault_filter::OffsetGate> {
+    (clip > 0.0).then(|| {
+        let unit = twinfault_robot::ServoEncoding::HIWONDER_BUS.rad_per_unit();
+        let [a, b] = faults.offset_units;
+        twinfault_filter::OffsetGate {
+            magnitude: [a * unit, b * unit],
+            clip,
+        }
+    })
+}
+
 pub(crate) fn calibrate_all(
     exp: &Experiment,
     surrogate: &Surrogate,
@@ -141,6 +157,9 @@ pub(crate) fn calibrate_all(
     );
     let section = &c.bank;
     let mut base = section.filter.clone();
+    if let Some(gate) = offset_gate(section.offset_gate_clip, &c.twin.faults) {
+        base.augmented.offset_gate = Some(gate);
+    }
     let mut q = surrogate_q.clone();
     if section.estimate_noise {
         let r = c.twin.noise.xyz_std.powi(2) + section.measurement_noise_floor.powi(2);
@@ -434,5 +453,22 @@ fn process_variances(cov: &twinfault_filter::Covariance, n: usize) -> Vec<f64> {
         twinfault_filter::Covariance::Isotropic(v) => vec![*v; n],
         twinfault_filter::Covariance::Diagonal(d) => d.clone(),
         twinfault_filter::Covariance::Full(rows) => (0..n).map(|i| rows[i][i]).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The group's 10–50 servo units of 0.24° are 0.0419–0.2094 rad; a clip of 0 is no gate.
+    #[test]
+    fn the_gate_takes_the_twins_fault_magnitude_in_radians() {
+        let faults = twinfault_twin::FaultConfig::default();
+        assert_eq!(faults.offset_units, [10.0, 50.0]);
+        let gate = offset_gate(5.0, &faults).unwrap();
+        assert!((gate.magnitude[0] - 0.041888).abs() < 1e-6, "{gate:?}");
+        assert!((gate.magnitude[1] - 0.209440).abs() < 1e-6, "{gate:?}");
+        assert_eq!(gate.clip, 5.0);
+        assert!(offset_gate(0.0, &faults).is_none());
     }
 }

@@ -87,6 +87,7 @@ pub mod calibrate;
 pub mod detect;
 mod ekf;
 mod error;
+mod gate;
 pub mod jacobian;
 mod linalg;
 pub mod mmae;
@@ -107,6 +108,7 @@ pub use calibrate::{
 pub use detect::{Detection, DetectionConfig, DetectionStatistic, ResidualDetector};
 pub use ekf::{Covariance, Ekf, EkfConfig, EkfCore, NoiseMatrices, StepStats};
 pub use error::FilterError;
+pub use gate::{OffsetGate, movement_log_bayes_factor};
 pub use jacobian::{DifferenceScheme, JacobianConfig};
 pub use mmae::{MmaeConfig, ModeProbabilities};
 pub use model::{DynamicsModel, ModelDims, TransitionRequest};

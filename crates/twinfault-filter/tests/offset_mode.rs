@@ -8,7 +8,7 @@ use common::{ServoArm, randn, rng};
 use rand::RngExt;
 use twinfault_filter::{
     AugmentedConfig, BankConfig, Covariance, DecisionRule, EkfConfig, JacobianConfig, Mode,
-    ObserverBank, OffsetRestart,
+    ObserverBank, OffsetGate, OffsetRestart, ScoreConfig,
 };
 
 const STEPS: usize = 300;
@@ -98,6 +98,17 @@ fn simulate_movements(
     seed: u64,
     faulty: Option<usize>,
 ) -> (Vec<f64>, Vec<[f64; 3]>, Vec<[f64; 2]>) {
+    simulate_scattered_movements(seed, faulty, 0.0)
+}
+
+/// As [`simulate_movements`], and every joint also ends each movement off its command by
+/// `±U(0, scatter)` (drawn only when `scatter > 0`): a healthy servo's end error that no
+/// observer models.
+fn simulate_scattered_movements(
+    seed: u64,
+    faulty: Option<usize>,
+    scatter: f64,
+) -> (Vec<f64>, Vec<[f64; 3]>, Vec<[f64; 2]>) {
     let mut g = rng(1000 + seed);
     let arm = ServoArm::new(true);
     let mut q: [f64; 3] = std::array::from_fn(|_| g.random_range(-0.3..0.3));
@@ -112,11 +123,17 @@ fn simulate_movements(
         } else {
             -magnitude
         };
+        let end_error: [f64; 3] = if scatter > 0.0 {
+            std::array::from_fn(|_| g.random_range(-scatter..scatter))
+        } else {
+            [0.0; 3]
+        };
         for k in 0..100 {
             let a = ((k + 1) as f64 / 30.0).min(1.0);
             let u: [f64; 3] = std::array::from_fn(|j| start[j] + a * (target[j] - start[j]));
             for j in 0..3 {
-                let received = u[j] + if faulty == Some(j) { offset } else { 0.0 };
+                let fault = if faulty == Some(j) { offset } else { 0.0 };
+                let received = u[j] + fault + end_error[j];
                 q[j] += arm.a * (received - q[j]);
             }
             let p = arm.end_point(&q);
@@ -131,6 +148,29 @@ fn simulate_movements(
     (x0, us, zs)
 }
 
+/// Nominal and one offset observer per joint of the toy arm, decided by the lowest score, with
+/// `augmented`'s restart and gate and an initial offset variance of 0.015 (the movements'
+/// mean square offset, about 0.12²).
+fn movement_bank(augmented: AugmentedConfig) -> BankConfig {
+    let mut modes = vec![Mode::Nominal];
+    modes.extend((0..3).map(|input| Mode::OffsetAugmented { input }));
+    BankConfig {
+        ekf: EkfConfig {
+            process_noise: Covariance::Isotropic(1e-8),
+            measurement_noise: Covariance::Isotropic(SIGMA_V * SIGMA_V),
+            initial_covariance: Covariance::Isotropic(1e-4),
+            jacobian: JacobianConfig::default(),
+        },
+        modes,
+        augmented: AugmentedConfig {
+            offset_initial_variance: 0.015,
+            ..augmented
+        },
+        decision: DecisionRule::ArgminAll,
+        ..BankConfig::default()
+    }
+}
+
 /// With `offset_restart = "movement"` the offset observer starts its offset afresh with every
 /// movement, so an offset redrawn at each command (random sign) is tracked: the faulty joint's
 /// observer's residual RMSE falls well below the nominal one's — by a factor e^0.3 more than
@@ -138,23 +178,11 @@ fn simulate_movements(
 /// the joint (and healthy arms as healthy) at least as often.
 #[test]
 fn an_offset_redrawn_with_every_movement_is_followed_by_a_restarting_observer() {
-    let mut modes = vec![Mode::Nominal];
-    modes.extend((0..3).map(|input| Mode::OffsetAugmented { input }));
-    let config = |restart: OffsetRestart| BankConfig {
-        ekf: EkfConfig {
-            process_noise: Covariance::Isotropic(1e-8),
-            measurement_noise: Covariance::Isotropic(SIGMA_V * SIGMA_V),
-            initial_covariance: Covariance::Isotropic(1e-4),
-            jacobian: JacobianConfig::default(),
-        },
-        modes: modes.clone(),
-        augmented: AugmentedConfig {
-            offset_initial_variance: 0.015,
+    let config = |restart: OffsetRestart| {
+        movement_bank(AugmentedConfig {
             offset_restart: restart,
             ..AugmentedConfig::default()
-        },
-        decision: DecisionRule::ArgminAll,
-        ..BankConfig::default()
+        })
     };
     let mut results = Vec::new();
     for restart in [OffsetRestart::Never, OffsetRestart::Movement] {
@@ -183,5 +211,77 @@ fn an_offset_redrawn_with_every_movement_is_followed_by_a_restarting_observer() 
     assert!(
         restart_correct >= never_correct && restart_correct >= 36,
         "correct of 40: restart {restart_correct}, never {never_correct}"
+    );
+}
+
+/// Healthy joints that end every movement up to 0.02 off their command (an end error no
+/// observer models) look like a steady-state error to the lowest score (0 of 10 healthy runs
+/// called healthy); the movement gate with the fault's magnitude (`±U(0.05, 0.2)`) keeps most
+/// of them healthy (measured: 6 of 10; the distal joint's offset observer, which moves the end
+/// point least, absorbs the other joints' end errors as a larger offset and passes in the
+/// others), and still names the faulty joint, whose every movement shows the fault. A gated
+/// observer scores `+inf` exactly when its evidence is not positive, and re-scoring the
+/// diagnosis (`scores_with`) applies the same gate.
+#[test]
+fn the_movement_gate_keeps_a_scattering_healthy_servo_healthy() {
+    let config = |gate: Option<OffsetGate>| {
+        movement_bank(AugmentedConfig {
+            offset_restart: OffsetRestart::Movement,
+            offset_gate: gate,
+            ..AugmentedConfig::default()
+        })
+    };
+    let gate = OffsetGate {
+        magnitude: [0.05, 0.2],
+        clip: 5.0,
+    };
+    let mut counts = Vec::new();
+    for g in [None, Some(gate)] {
+        let gated = g.is_some();
+        let mut bank = ObserverBank::new(ServoArm::new(true), &config(g)).unwrap();
+        let (mut healthy, mut faulty) = (0, 0);
+        for seed in 0..10u64 {
+            for fault in [None, Some(0), Some(1), Some(2)] {
+                let (x0, u, z) = simulate_scattered_movements(seed, fault, 0.02);
+                let d = bank.diagnose(&x0, &u, &z).unwrap();
+                let expected = fault.map_or(Mode::Nominal, |input| Mode::OffsetAugmented { input });
+                let right = usize::from(d.predicted_mode() == Some(expected));
+                match fault {
+                    None => healthy += right,
+                    Some(_) => faulty += right,
+                }
+                if gated {
+                    assert_eq!(d.offset_evidence.len(), 4);
+                    assert_eq!(d.offset_evidence[0], None);
+                    for i in 1..4 {
+                        let e = d.offset_evidence[i].unwrap();
+                        assert_eq!(d.score[i].is_infinite(), e <= 0.0, "{e} {:?}", d.score);
+                    }
+                    if let Some(j) = fault {
+                        assert!(
+                            d.offset_evidence[j + 1].unwrap() > 0.0,
+                            "{:?}",
+                            d.offset_evidence
+                        );
+                    }
+                    let rescored = d.scores_with(&ScoreConfig::default()).unwrap();
+                    assert_eq!(rescored, d.score);
+                } else {
+                    assert!(d.offset_evidence.is_empty());
+                }
+            }
+        }
+        counts.push((healthy, faulty));
+    }
+    let [(plain_healthy, plain_faulty), (gated_healthy, gated_faulty)] = counts[..] else {
+        unreachable!()
+    };
+    assert!(
+        gated_healthy >= plain_healthy + 5,
+        "healthy of 10: gated {gated_healthy}, plain {plain_healthy}"
+    );
+    assert!(
+        gated_faulty >= 27 && gated_faulty + 1 >= plain_faulty,
+        "faulty of 30: gated {gated_faulty}, plain {plain_faulty}"
     );
 }

@@ -240,6 +240,23 @@ impl ExperimentConfig {
         ] {
             grid((path, key), values, positive, "positive factors")?;
         }
+        let gate = b.offset_gate_clip;
+        if !(gate.is_finite() && gate >= 0.0) {
+            return Err(bad(
+                "bank.offset_gate_clip",
+                format!("{gate}: expected a clip >= 0 (0: no gate)"),
+            ));
+        }
+        if gate > 0.0
+            && b.filter.augmented.offset_restart != twinfault_filter::OffsetRestart::Movement
+        {
+            return Err(bad(
+                "bank.offset_gate_clip",
+                "the gate judges each movement's offset: it needs \
+                 bank.filter.augmented.offset_restart = \"movement\""
+                    .into(),
+            ));
+        }
         if self.physics_bank.enabled && self.physics_bank.max_calibration == 0 {
             return Err(bad(
                 "physics_bank.max_calibration",

@@ -254,6 +254,13 @@ pub struct BankSection {
     /// no fault onset (faulty runs use their own); the research group's protocol freezes the
     /// stuck motor at 0.50 s (default: `0.5`).
     pub known_onset_s: f64,
+    /// The movement gate of the surrogate banks' offset observers (see
+    /// `twinfault_filter::OffsetGate`): the largest weight of one movement's log Bayes factor
+    /// "an offset of the twin's fault magnitude" (`twin.faults.offset_units`) against "no
+    /// offset"; an offset observer whose clipped movement evidence does not sum to more than 0
+    /// cannot be the diagnosis. Needs `filter.augmented.offset_restart = "movement"`; `0` turns
+    /// the gate off (default: `0.0`).
+    pub offset_gate_clip: f64,
     /// Jacobians of the physics-twin bank: forward differences with a relative step of 1e-3,
     /// since rapier computes in `f32` (default: `{ relative_step = 1e-3 }`).
     pub physics_jacobian: twinfault_filter::JacobianConfig,
@@ -283,6 +290,7 @@ impl Default for BankSection {
             change_point_drift_grid: vec![0.0],
             change_point_onset_grid: vec![twinfault_filter::OnsetSource::LikelihoodChangePoint],
             known_onset_s: 0.5,
+            offset_gate_clip: 0.0,
             physics_jacobian: twinfault_filter::JacobianConfig {
                 relative_step: Some(1e-3),
                 ..twinfault_filter::JacobianConfig::default()

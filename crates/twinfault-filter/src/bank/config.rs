@@ -8,6 +8,7 @@ use super::score::ScoreConfig;
 use crate::detect::{DetectionConfig, DetectionStatistic};
 use crate::ekf::{EkfConfig, NoiseMatrices};
 use crate::error::FilterError;
+use crate::gate::OffsetGate;
 use crate::mmae::MmaeConfig;
 use crate::model::ModelDims;
 use crate::modes::{HoldValue, Mode};
@@ -161,6 +162,11 @@ pub struct AugmentedConfig {
     /// When the offset observers start their offset afresh (default: `"never"`).
     #[serde(skip_serializing_if = "OffsetRestart::is_never")]
     pub offset_restart: OffsetRestart,
+    /// The movement gate of the offset observers (default: none; needs
+    /// `offset_restart = "movement"`): an offset observer whose movements do not show the
+    /// fault's offset scores `+inf` (see [`OffsetGate`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offset_gate: Option<OffsetGate>,
 }
 
 /// When a [`Mode::OffsetAugmented`] observer starts its offset `θ` afresh.
@@ -193,6 +199,7 @@ impl Default for AugmentedConfig {
             offset_random_walk_variance: 1e-5,
             offset_initial_variance: 1e-2,
             offset_restart: OffsetRestart::Never,
+            offset_gate: None,
         }
     }
 }
@@ -415,6 +422,15 @@ impl BankConfig {
                 return Err(FilterError::config(
                     field,
                     format!("must be finite and ≥ 0, got {v}"),
+                ));
+            }
+        }
+        if let Some(gate) = &a.offset_gate {
+            gate.check()?;
+            if a.offset_restart != OffsetRestart::Movement {
+                return Err(FilterError::config(
+                    "augmented.offset_gate",
+                    "judges the offset of each movement: it needs offset_restart = \"movement\"",
                 ));
             }
         }

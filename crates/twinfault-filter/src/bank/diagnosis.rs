@@ -122,6 +122,11 @@ pub struct Diagnosis {
     /// [`DecisionRule::PricedArgmin`] adds.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub prices: Vec<f64>,
+    /// Per observer, the summed clipped evidence of its movements under the bank's
+    /// [`OffsetGate`](crate::OffsetGate) (offset observers only; empty without a gate): an
+    /// observer whose evidence is not positive scores `+inf`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub offset_evidence: Vec<Option<f64>>,
     /// Per observer, the RMSE of every candidate onset of its [`OnsetProfile`] refinement
     /// (empty for an observer that was not refined; empty altogether when none was).
     ///
@@ -151,12 +156,14 @@ impl Diagnosis {
         };
         if score.trim_fraction == 0.0 {
             // The untrimmed score is the whole-trajectory RMSE, computed the same way.
-            return Ok((0..self.rmse.len())
+            let mut scores: Vec<f64> = (0..self.rmse.len())
                 .map(|i| match refined(i) {
                     Some(c) => best(&mut c.iter().copied()),
                     None => self.rmse[i],
                 })
-                .collect());
+                .collect();
+            gate_scores(&mut scores, &self.offset_evidence);
+            return Ok(scores);
         }
         if score.window != self.score_window || self.window_means.len() != self.modes.len() {
             return Err(FilterError::config(
@@ -170,7 +177,7 @@ impl Diagnosis {
                 ),
             ));
         }
-        Ok(self
+        let mut scores: Vec<f64> = self
             .window_means
             .iter()
             .enumerate()
@@ -178,7 +185,9 @@ impl Diagnosis {
                 Some(c) if !c.is_empty() => best(&mut c.iter().map(|m| score.trimmed(m.clone()))),
                 _ => score.trimmed(means.clone()),
             })
-            .collect())
+            .collect();
+        gate_scores(&mut scores, &self.offset_evidence);
+        Ok(scores)
     }
 
     /// Whether observer `index`'s decision has no number behind it: the observer failed
@@ -261,6 +270,16 @@ pub fn priced_argmin(score: &[f64], prices: &[f64]) -> Option<usize> {
         }
     }
     best.map(|(i, _)| i)
+}
+
+/// `+inf` for the score of every observer whose gate evidence is not positive (see
+/// [`OffsetGate`](crate::OffsetGate)); `evidence` may be empty (no gate).
+pub(super) fn gate_scores(score: &mut [f64], evidence: &[Option<f64>]) {
+    for (s, e) in score.iter_mut().zip(evidence) {
+        if e.is_some_and(|e| e.is_nan() || e <= 0.0) {
+            *s = f64::INFINITY;
+        }
+    }
 }
 
 /// The index of the smallest of `values` that `keep` accepts, NaN counting as `inf`; the first

@@ -41,9 +41,33 @@ pub(crate) struct Observer<Mem> {
     /// A refined plain stuck observer's candidates (see [`OnsetProfile`](crate::OnsetProfile)):
     /// per candidate, its RMSE and window means; empty when not refined.
     profile: Vec<(f64, Vec<f64>)>,
+    /// An offset observer's movement gate (see [`OffsetGate`](crate::OffsetGate)): the first step
+    /// of its current movement, and the clipped evidence of the movements before it.
+    segment_start: usize,
+    gate_evidence: f64,
 }
 
 impl<Mem: Clone> Observer<Mem> {
+    /// The gate evidence of the movements up to step `end`: those already closed, and the one
+    /// that started at `segment_start`, judged from the offset's current posterior (the offset
+    /// is state `n`; its prior is the restart's variance widened by the random walk).
+    fn evidence_until(
+        &self,
+        gate: &crate::OffsetGate,
+        augmented: &crate::AugmentedConfig,
+        n: usize,
+        end: usize,
+    ) -> f64 {
+        if end <= self.segment_start {
+            return self.gate_evidence;
+        }
+        let steps = (end - self.segment_start) as f64;
+        let prior =
+            augmented.offset_initial_variance + steps * augmented.offset_random_walk_variance;
+        let (mean, variance) = (self.core.state()[n], self.core.covariance()[(n, n)]);
+        self.gate_evidence + gate.movement_term(mean, variance, prior)
+    }
+
     /// Back to the start of a trajectory at `x0`: the filter reset, the records cleared, a plain
     /// stuck observer unscheduled.
     fn restart(&mut self, x0: &[f64], memory: Mem) -> Result<(), FilterError> {
@@ -56,6 +80,8 @@ impl<Mem: Clone> Observer<Mem> {
         self.failure = None;
         self.hold = None;
         self.profile.clear();
+        self.segment_start = 0;
+        self.gate_evidence = 0.0;
         self.trace_s = f64::NAN;
         self.onset = if matches!(self.mode, Mode::Stuck { .. }) {
             usize::MAX
@@ -207,6 +233,8 @@ impl<M: DynamicsModel> Engine<M> {
                 trace_z: Vec::new(),
                 trace_x: Vec::new(),
                 profile: Vec::new(),
+                segment_start: 0,
+                gate_evidence: 0.0,
             });
         }
         let detector = ResidualDetector::new(&raw.detection)?;

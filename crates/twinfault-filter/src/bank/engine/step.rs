@@ -47,6 +47,11 @@ impl<M: DynamicsModel> Engine<M> {
                 let augmented = &self.cfg.raw.augmented;
                 if self.movement_start && augmented.offset_restart == OffsetRestart::Movement {
                     let n = self.x0.len();
+                    // The movement that ends here is judged once (the first of the two calls).
+                    if let Some(gate) = &augmented.offset_gate {
+                        o.gate_evidence = o.evidence_until(gate, augmented, n, k);
+                    }
+                    o.segment_start = k;
                     o.core
                         .restart_component(n, 0.0, augmented.offset_initial_variance);
                 }

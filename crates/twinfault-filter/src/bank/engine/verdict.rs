@@ -3,7 +3,7 @@
 //! observers' records.
 
 use super::Engine;
-use crate::bank::diagnosis::argmin_by;
+use crate::bank::diagnosis::{argmin_by, gate_scores};
 use crate::bank::{Diagnosis, NominalStatistics, OnsetSource, Trace};
 use crate::detect::{Detection, DetectionStatistic};
 use crate::mmae::ModeProbabilities;
@@ -134,10 +134,23 @@ impl<M: DynamicsModel> Engine<M> {
         let modes = self.cfg.modes.clone();
         let visible = &self.obs[..self.visible];
         let rmse: Vec<f64> = (0..self.visible).map(|i| self.trajectory_rmse(i)).collect();
-        let score: Vec<f64> = visible
+        let augmented = &self.cfg.raw.augmented;
+        let offset_evidence: Vec<Option<f64>> = match &augmented.offset_gate {
+            Some(gate) => visible
+                .iter()
+                .map(|o| {
+                    o.mode
+                        .offset_input()
+                        .map(|_| o.evidence_until(gate, augmented, self.x0.len(), steps))
+                })
+                .collect(),
+            None => Vec::new(),
+        };
+        let mut score: Vec<f64> = visible
             .iter()
             .map(|o| self.cfg.raw.score.score(&o.sq))
             .collect();
+        gate_scores(&mut score, &offset_evidence);
         let mut probs = ModeProbabilities::new(modes.len(), self.cfg.raw.mmae.floor);
         let mut history = self
             .cfg
@@ -219,6 +232,7 @@ impl<M: DynamicsModel> Engine<M> {
                 .collect(),
             score_window: self.cfg.raw.score.window,
             prices: self.cfg.raw.prices.clone(),
+            offset_evidence,
             profile_rmse: if self.refined {
                 visible
                     .iter()
