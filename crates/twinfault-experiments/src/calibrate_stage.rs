@@ -114,9 +114,6 @@ where
     Ok((cfg, cal))
 }
 
-/// Estimates the surrogate's process noise and the measurement noise from twin data, then
-/// calibrates and selects every bank on the twin calibration split (thresholds on its healthy
-/// runs, process-noise factor and decision rule on all of it).
 /// The offset observers' movement gate of `[bank] offset_gate_clip` (`None` at 0): the fault's
 /// magnitude is the twin's, `faults.offset_units` in radians.
 fn offset_gate(
@@ -133,6 +130,9 @@ fn offset_gate(
     })
 }
 
+/// Estimates the surrogate's process noise and the measurement noise from twin data, then
+/// calibrates and selects every bank on the twin calibration split (thresholds on its healthy
+/// runs, process-noise factor and decision rule on all of it).
 pub(crate) fn calibrate_all(
     exp: &Experiment,
     surrogate: &Surrogate,
