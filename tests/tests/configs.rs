@@ -238,6 +238,19 @@ fn malformed_configs_are_refused_with_the_key_named() {
             ),
             &["offset_gate.magnitude", "0 <= a < b"],
         ),
+        // ... and a fault magnitude that is a range, which the twin alone does not need.
+        (
+            &with(
+                "[twin.faults]\noffset_units = [20.0, 20.0]\n\
+                 [bank]\noffset_gate_clip = 5.0\n\
+                 [bank.filter.augmented]\noffset_restart = \"movement\"",
+            ),
+            &[
+                "bank.offset_gate_clip",
+                "twin.faults.offset_units",
+                "lo < hi",
+            ],
+        ),
     ];
     assert!(cases.len() >= 10);
     for (toml, parts) in cases {

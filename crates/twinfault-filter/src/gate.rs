@@ -196,10 +196,11 @@ mod tests {
             "{} {expected}",
             t(theta, s2)
         );
-        // Tails stay finite and ordered.
-        assert!(t(0.0, 1e-12).is_finite() && t(0.0, 1e-12) < t(0.0, 1e-8));
+        // Far tails are computed (not the fallback 0 of a non-finite value) and ordered: an
+        // offset of 0 known to 1e-6 lies 41 900 s below a, so t ≈ −a²/(2s²) ≈ −8.8e8.
+        assert!(t(0.0, 1e-12) < -1e8 && t(0.0, 1e-12) < t(0.0, 1e-8));
         // Beyond the range an offset is still nearer the fault than none.
-        assert!(t(1.0, 1e-8).is_finite() && t(1.0, 1e-8) > 0.0);
+        assert!(t(1.0, 1e-8) > 0.0);
     }
 
     #[test]

@@ -257,6 +257,16 @@ impl ExperimentConfig {
                     .into(),
             ));
         }
+        let [lo, hi] = self.twin.faults.offset_units;
+        if gate > 0.0 && lo >= hi {
+            return Err(bad(
+                "bank.offset_gate_clip",
+                format!(
+                    "the gate's fault magnitude is twin.faults.offset_units, [{lo}, {hi}]: \
+                     it needs a range with lo < hi"
+                ),
+            ));
+        }
         if self.physics_bank.enabled && self.physics_bank.max_calibration == 0 {
             return Err(bad(
                 "physics_bank.max_calibration",
