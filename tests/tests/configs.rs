@@ -251,6 +251,18 @@ fn malformed_configs_are_refused_with_the_key_named() {
                 "lo < hi",
             ],
         ),
+        // The gate's healthy spread belongs to a gate.
+        (
+            &with("[bank]\noffset_gate_healthy_spread = true"),
+            &["bank.offset_gate_healthy_spread", "offset_gate_clip > 0"],
+        ),
+        (
+            &with(
+                "[bank.filter.augmented]\noffset_restart = \"movement\"\n\
+                 offset_gate = { magnitude = [0.1, 0.2], clip = 5.0, healthy_variance = [-1.0] }",
+            ),
+            &["offset_gate.healthy_variance", ">= 0"],
+        ),
     ];
     assert!(cases.len() >= 10);
     for (toml, parts) in cases {

@@ -126,6 +126,7 @@ fn offset_gate(
         twinfault_filter::OffsetGate {
             magnitude: [a * unit, b * unit],
             clip,
+            healthy_variance: Vec::new(),
         }
     })
 }
@@ -216,6 +217,7 @@ pub(crate) fn calibrate_all(
         folds: section.selection_folds,
         margin_clips: &margin_clips,
         halving,
+        gate_healthy_spread: section.offset_gate_healthy_spread,
     };
     // The paper's bank's change-point drift, onset and onset profile are further axes of its
     // grid; the profile's, every width up to the configured one in its steps (0: the estimate
@@ -412,6 +414,7 @@ pub(crate) fn calibrate_all(
             folds: section.selection_folds,
             margin_clips: &margin_clips,
             halving,
+            gate_healthy_spread: section.offset_gate_healthy_spread,
         };
         let (cfg, cal) = select_bank(
             &pctx,

@@ -479,6 +479,11 @@ pub(crate) fn evaluate_all(
             mekf_surrogate_augmented: bank.augmented.as_ref().map(|b| b.decision),
             mekf_physics: bank.physics.as_ref().map(|b| b.decision),
         },
+        mekf_surrogate_offset_gate: bank.standard.augmented.offset_gate.clone(),
+        mekf_surrogate_augmented_offset_gate: bank
+            .augmented
+            .as_ref()
+            .and_then(|b| b.augmented.offset_gate.clone()),
         cache_keys: prepared.keys.clone(),
     };
     Ok(Output {

@@ -27,6 +27,12 @@ use crate::error::FilterError;
 /// hardly moves the end effector (large `s`) says little either way. An offset observer that
 /// fails the gate scores `+inf`: it cannot be the diagnosis.
 ///
+/// A healthy servo does not end every movement exactly on its command either, and an offset
+/// observer also absorbs what the other joints' end errors do to the end effector. With
+/// `healthy_variance` (per input, fitted on healthy runs by [`fit_healthy_variance`]) the offset
+/// a movement ends with is that healthy error `e ~ N(0, σ_h²)` under both hypotheses (plus the
+/// fault's under the first): the same factor with `s²` widened to `s² + σ_h²`.
+///
 /// [`OffsetRestart::Movement`]: crate::OffsetRestart::Movement
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -36,6 +42,11 @@ pub struct OffsetGate {
     pub magnitude: [f64; 2],
     /// The largest weight of one movement's log Bayes factor, `> 0`.
     pub clip: f64,
+    /// Per input (indexed like the model's inputs), the variance of a healthy servo's offset at
+    /// the end of a movement as its offset observer sees it, in the input's unit squared (empty,
+    /// or an input beyond its end: 0, the offset of a healthy servo is exactly 0).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub healthy_variance: Vec<f64>,
 }
 
 impl OffsetGate {
@@ -54,37 +65,138 @@ impl OffsetGate {
                 format!("must be a positive number, got {}", self.clip),
             ));
         }
+        if let Some(v) = self
+            .healthy_variance
+            .iter()
+            .find(|v| !(v.is_finite() && **v >= 0.0))
+        {
+            return Err(FilterError::config(
+                "augmented.offset_gate.healthy_variance",
+                format!("must be variances (finite, >= 0), got {v}"),
+            ));
+        }
         Ok(())
     }
 
     /// The clipped evidence of one movement whose offset ended at posterior `N(mean, variance)`
-    /// from the prior `N(0, prior_variance)`: 0 when the movement carried no information.
-    pub fn movement_term(&self, mean: f64, variance: f64, prior_variance: f64) -> f64 {
-        let t = movement_log_bayes_factor(mean, variance, prior_variance, self.magnitude);
+    /// from the prior `N(0, prior_variance)`, for the offset of `input`: 0 when the movement
+    /// carried no information.
+    pub fn movement_term(
+        &self,
+        mean: f64,
+        variance: f64,
+        prior_variance: f64,
+        input: usize,
+    ) -> f64 {
+        movement_data(mean, variance, prior_variance).map_or(0.0, |data| self.term(data, input))
+    }
+
+    /// The clipped evidence of one movement whose data say `N(θ̂, s²)` on the offset of `input`
+    /// ([`movement_data`]).
+    pub fn term(&self, data: MovementData, input: usize) -> f64 {
+        let healthy = self.healthy_variance.get(input).copied().unwrap_or(0.0);
+        let t = log_bayes_factor(data.offset, data.variance + healthy, self.magnitude);
         t.clamp(-self.clip, self.clip)
     }
 }
 
-/// The unclipped log Bayes factor `t` of one movement (see [`OffsetGate`]); 0 when the data
-/// carried no information on the offset (the posterior no narrower than the prior) or any input
-/// is not finite.
+/// What one movement's data say about its offset, the prior divided out: `N(offset, variance)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MovementData {
+    /// `θ̂`.
+    pub offset: f64,
+    /// `s²`.
+    pub variance: f64,
+}
+
+/// The data's `N(θ̂, s²)` of a movement whose offset ended at posterior `N(mean, variance)` from
+/// the prior `N(0, prior_variance)` (see [`OffsetGate`]); `None` when the data carried no
+/// information on the offset (the posterior no narrower than the prior) or any input is not
+/// finite.
+pub fn movement_data(mean: f64, variance: f64, prior_variance: f64) -> Option<MovementData> {
+    if !(mean.is_finite() && variance > 0.0 && prior_variance > 0.0) {
+        return None;
+    }
+    let precision = 1.0 / variance - 1.0 / prior_variance;
+    // Less than a thousandth of the prior's precision: nothing was learnt.
+    if precision.is_nan() || precision * prior_variance <= 1e-3 {
+        return None;
+    }
+    let s2 = 1.0 / precision;
+    let offset = mean * s2 / variance;
+    (offset.is_finite() && s2.is_finite()).then_some(MovementData {
+        offset,
+        variance: s2,
+    })
+}
+
+/// The unclipped log Bayes factor `t` of one movement (see [`OffsetGate`]) from its posterior;
+/// 0 when the data carried no information on the offset ([`movement_data`]).
 pub fn movement_log_bayes_factor(
     mean: f64,
     variance: f64,
     prior_variance: f64,
     magnitude: [f64; 2],
 ) -> f64 {
-    if !(mean.is_finite() && variance > 0.0 && prior_variance > 0.0) {
+    movement_data(mean, variance, prior_variance)
+        .map_or(0.0, |d| log_bayes_factor(d.offset, d.variance, magnitude))
+}
+
+/// The variance `σ_h² ≥ 0` of a healthy servo's offset from movements whose data say
+/// `N(θ̂_m, s_m²)` on it, with `θ̂_m ~ N(0, s_m² + σ_h²)`: the value at which the median of the
+/// standardized squares `θ̂_m² / (s_m² + σ_h²)` is the median of χ²₁ (0.4549), 0 when it is no
+/// larger at `σ_h² = 0` (or there are no movements).
+///
+/// A median rather than the likelihood, because the movements of healthy twin runs have heavy
+/// tails: a command that reaches the servo late, a logger pause or a fast ramp make one movement
+/// in ten look like an offset 20–50 of its own standard errors off (measured on nine_class's
+/// calibration split), which would inflate a Gaussian fit without bound; the median ignores
+/// any minority of them.
+pub fn fit_healthy_variance(movements: &[MovementData]) -> f64 {
+    /// The median of the χ² distribution with one degree of freedom.
+    const CHI2_1_MEDIAN: f64 = 0.454_936_423_119_572_8;
+    let data: Vec<MovementData> = movements
+        .iter()
+        .copied()
+        .filter(|d| d.offset.is_finite() && d.variance.is_finite() && d.variance > 0.0)
+        .collect();
+    if data.is_empty() {
         return 0.0;
     }
-    let precision = 1.0 / variance - 1.0 / prior_variance;
-    // Less than a thousandth of the prior's precision: nothing was learnt.
-    if precision.is_nan() || precision * prior_variance <= 1e-3 {
+    let median = |v: f64| -> f64 {
+        let mut z: Vec<f64> = data
+            .iter()
+            .map(|d| d.offset * d.offset / (d.variance + v))
+            .collect();
+        let mid = z.len() / 2;
+        let (_, m, _) = z.select_nth_unstable_by(mid, f64::total_cmp);
+        *m
+    };
+    if median(0.0) <= CHI2_1_MEDIAN {
         return 0.0;
     }
-    let s2 = 1.0 / precision;
+    // The median falls with σ_h²; at the largest θ̂² / CHI2_1_MEDIAN every square is below it.
+    let (mut lo, mut hi) = (
+        0.0,
+        data.iter().map(|d| d.offset * d.offset).fold(0.0, f64::max) / CHI2_1_MEDIAN,
+    );
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if median(mid) > CHI2_1_MEDIAN {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// The unclipped log Bayes factor of an offset whose data say `N(theta, s2)`.
+fn log_bayes_factor(theta: f64, s2: f64, magnitude: [f64; 2]) -> f64 {
+    if !(theta.is_finite() && s2.is_finite() && s2 > 0.0) {
+        return 0.0;
+    }
     let s = s2.sqrt();
-    let theta = mean * s2 / variance;
     let [a, b] = magnitude;
     // ∫_a^b N(θ̂; ±δ, s²) dδ = Φ((±θ̂ − a)/s) − Φ((±θ̂ − b)/s).
     let plus = ln_phi_difference((theta - a) / s, (theta - b) / s);
@@ -208,18 +320,97 @@ mod tests {
         let gate = OffsetGate {
             magnitude: FAULT,
             clip: 3.0,
+            healthy_variance: Vec::new(),
         };
         let (m, p) = posterior(0.0, 1e-6);
-        assert_eq!(gate.movement_term(m, p, PRIOR), -3.0);
+        assert_eq!(gate.movement_term(m, p, PRIOR, 0), -3.0);
         let (m, p) = posterior(0.1, 1e-6);
-        assert_eq!(gate.movement_term(m, p, PRIOR), 3.0);
+        assert_eq!(gate.movement_term(m, p, PRIOR, 0), 3.0);
         assert!(gate.check().is_ok());
         let bad = OffsetGate {
             magnitude: [0.2, 0.1],
             ..gate.clone()
         };
         assert!(bad.check().unwrap_err().to_string().contains("magnitude"));
-        let bad = OffsetGate { clip: 0.0, ..gate };
+        let bad = OffsetGate {
+            clip: 0.0,
+            ..gate.clone()
+        };
         assert!(bad.check().unwrap_err().to_string().contains("clip"));
+        let bad = OffsetGate {
+            healthy_variance: vec![0.0, -1e-4],
+            ..gate
+        };
+        assert!(
+            bad.check()
+                .unwrap_err()
+                .to_string()
+                .contains("healthy_variance")
+        );
+    }
+
+    /// A healthy end error of the gate's spread is no fault; the same offset without the spread
+    /// is, and an offset of the fault's size stays one.
+    #[test]
+    fn a_healthy_spread_widens_the_null() {
+        let gate = OffsetGate {
+            magnitude: FAULT,
+            clip: 50.0,
+            healthy_variance: vec![0.0, 0.02f64.powi(2)],
+        };
+        let data = MovementData {
+            offset: 0.035,
+            variance: 0.003f64.powi(2),
+        };
+        assert!(gate.term(data, 0) > 0.0, "{}", gate.term(data, 0));
+        assert!(gate.term(data, 1) < 0.0, "{}", gate.term(data, 1));
+        // Inputs past the list's end have no spread.
+        assert_eq!(gate.term(data, 5), gate.term(data, 0));
+        let fault = MovementData {
+            offset: 0.15,
+            ..data
+        };
+        assert!(gate.term(fault, 1) > 2.0, "{}", gate.term(fault, 1));
+    }
+
+    /// The fit recovers the spread of simulated healthy offsets, with or without a tenth of
+    /// them far out, and gives 0 when the offsets scatter no more than their own uncertainty
+    /// says.
+    #[test]
+    fn the_healthy_variance_fit_recovers_the_spread() {
+        use rand::{RngExt, SeedableRng};
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let sigma_h = 0.01;
+        let data: Vec<MovementData> = (0..4000)
+            .map(|_| {
+                let s: f64 = rng.random_range(0.002..0.02);
+                let e = Normal::new(0.0, (sigma_h * sigma_h + s * s).sqrt()).unwrap();
+                MovementData {
+                    offset: e.sample(&mut rng),
+                    variance: s * s,
+                }
+            })
+            .collect();
+        let fitted = fit_healthy_variance(&data).sqrt();
+        assert!((fitted - sigma_h).abs() < 0.001, "{fitted}");
+        // One movement in ten 30 of its standard errors off moves it little: the median is then
+        // the others' 56 % quantile, about 25 % more variance (measured 0.0126), where a fit of
+        // the mean square would give about 0.1.
+        let mut outlying = data.clone();
+        for d in outlying.iter_mut().step_by(10) {
+            d.offset = 30.0 * d.variance.sqrt();
+        }
+        let fitted = fit_healthy_variance(&outlying).sqrt();
+        assert!((fitted - sigma_h).abs() < 0.004, "{fitted}");
+        let tight: Vec<MovementData> = data
+            .iter()
+            .map(|d| MovementData {
+                offset: d.offset * 0.1,
+                variance: d.variance,
+            })
+            .collect();
+        assert_eq!(fit_healthy_variance(&tight), 0.0);
+        assert_eq!(fit_healthy_variance(&[]), 0.0);
     }
 }

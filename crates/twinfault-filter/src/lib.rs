@@ -108,7 +108,9 @@ pub use calibrate::{
 pub use detect::{Detection, DetectionConfig, DetectionStatistic, ResidualDetector};
 pub use ekf::{Covariance, Ekf, EkfConfig, EkfCore, NoiseMatrices, StepStats};
 pub use error::FilterError;
-pub use gate::{OffsetGate, movement_log_bayes_factor};
+pub use gate::{
+    MovementData, OffsetGate, fit_healthy_variance, movement_data, movement_log_bayes_factor,
+};
 pub use jacobian::{DifferenceScheme, JacobianConfig};
 pub use mmae::{MmaeConfig, ModeProbabilities};
 pub use model::{DynamicsModel, ModelDims, TransitionRequest};

@@ -8,7 +8,7 @@ use common::{ServoArm, randn, rng};
 use rand::RngExt;
 use twinfault_filter::{
     AugmentedConfig, BankConfig, Covariance, DecisionRule, EkfConfig, JacobianConfig, Mode,
-    ObserverBank, OffsetGate, OffsetRestart, ScoreConfig,
+    ObserverBank, OffsetGate, OffsetRestart, ScoreConfig, fit_healthy_variance,
 };
 
 const STEPS: usize = 300;
@@ -234,6 +234,7 @@ fn the_movement_gate_keeps_a_scattering_healthy_servo_healthy() {
     let gate = OffsetGate {
         magnitude: [0.05, 0.2],
         clip: 5.0,
+        healthy_variance: Vec::new(),
     };
     let mut counts = Vec::new();
     for g in [None, Some(gate)] {
@@ -283,5 +284,79 @@ fn the_movement_gate_keeps_a_scattering_healthy_servo_healthy() {
     assert!(
         gated_faulty >= 27 && gated_faulty + 1 >= plain_faulty,
         "faulty of 30: gated {gated_faulty}, plain {plain_faulty}"
+    );
+}
+
+/// The gate's healthy spread, fitted on other healthy runs (`fit_healthy_variance` on the
+/// movements the gated bank records), keeps healthy the runs of the test above that the gate
+/// alone gives to the distal joint, and still names every faulty joint; re-judging a plain
+/// gated bank's diagnoses under the fitted gate (`regate`) gives, bit for bit, the evidence and
+/// scores of a bank run with it.
+#[test]
+fn the_gates_healthy_spread_keeps_the_distal_joint_from_absorbing_end_errors() {
+    let config = |gate: OffsetGate| {
+        movement_bank(AugmentedConfig {
+            offset_restart: OffsetRestart::Movement,
+            offset_gate: Some(gate),
+            ..AugmentedConfig::default()
+        })
+    };
+    let plain = OffsetGate {
+        magnitude: [0.05, 0.2],
+        clip: 5.0,
+        healthy_variance: Vec::new(),
+    };
+    let mut bank = ObserverBank::new(ServoArm::new(true), &config(plain.clone())).unwrap();
+    let mut movements = vec![Vec::new(); 3];
+    for seed in 100..120u64 {
+        let (x0, u, z) = simulate_scattered_movements(seed, None, 0.02);
+        let d = bank.diagnose(&x0, &u, &z).unwrap();
+        assert_eq!(d.offset_movements.len(), 4);
+        assert!(d.offset_movements[0].is_empty());
+        for (all, moves) in movements.iter_mut().zip(&d.offset_movements[1..]) {
+            assert!(!moves.is_empty());
+            all.extend(moves.iter().copied());
+        }
+    }
+    let healthy_variance: Vec<f64> = movements.iter().map(|m| fit_healthy_variance(m)).collect();
+    // Measured sd 0.010, 0.018, 0.046: the first joint's own scatter (±0.02 uniform, sd 0.0115),
+    // and the distal joint's offset observer sees the other joints' end errors as well.
+    assert!(
+        (healthy_variance[0].sqrt() - 0.0115).abs() < 0.005,
+        "{healthy_variance:?}"
+    );
+    assert!(
+        healthy_variance[2] > 2.0 * healthy_variance[0].max(healthy_variance[1]),
+        "{healthy_variance:?}"
+    );
+    let fitted = OffsetGate {
+        healthy_variance,
+        ..plain.clone()
+    };
+    let mut fitted_bank = ObserverBank::new(ServoArm::new(true), &config(fitted.clone())).unwrap();
+    let (mut counts, mut plain_counts) = ([0; 2], [0; 2]);
+    for seed in 0..10u64 {
+        for fault in [None, Some(0), Some(1), Some(2)] {
+            let (x0, u, z) = simulate_scattered_movements(seed, fault, 0.02);
+            let d = fitted_bank.diagnose(&x0, &u, &z).unwrap();
+            let mut p = bank.diagnose(&x0, &u, &z).unwrap();
+            let expected = fault.map_or(Mode::Nominal, |input| Mode::OffsetAugmented { input });
+            let which = usize::from(fault.is_some());
+            counts[which] += usize::from(d.predicted_mode() == Some(expected));
+            plain_counts[which] += usize::from(p.predicted_mode() == Some(expected));
+            p.regate(&fitted);
+            assert_eq!(p.offset_evidence, d.offset_evidence);
+            assert_eq!(p.scores_with(&ScoreConfig::default()).unwrap(), d.score);
+        }
+    }
+    // Measured: healthy 10 of 10 (6 with the gate alone), faulty 30 of 30 (30).
+    let ([healthy, faulty], [plain_healthy, plain_faulty]) = (counts, plain_counts);
+    assert!(
+        healthy >= 9 && healthy >= plain_healthy + 3,
+        "healthy of 10: with the spread {healthy}, gate alone {plain_healthy}"
+    );
+    assert!(
+        faulty >= 29 && faulty + 1 >= plain_faulty,
+        "faulty of 30: with the spread {faulty}, gate alone {plain_faulty}"
     );
 }

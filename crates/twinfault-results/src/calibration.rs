@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
-use twinfault_filter::{Calibration, DecisionRule, DetectionStatistic, OnsetSource};
+use twinfault_filter::{Calibration, DecisionRule, DetectionStatistic, OffsetGate, OnsetSource};
 
 /// The `calibration` section of `metrics.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -27,6 +27,13 @@ pub struct CalibrationSummary {
     pub margin_clip_selection_on_twin_calibration_split: Vec<ClipRow>,
     /// The decision rule each bank kept.
     pub decision_rules: DecisionRules,
+    /// The paper's bank's movement gate of its offset observers, as kept (with the healthy
+    /// spread fitted on the twin calibration split, when configured); absent without a gate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mekf_surrogate_offset_gate: Option<OffsetGate>,
+    /// The augmented bank's, likewise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mekf_surrogate_augmented_offset_gate: Option<OffsetGate>,
     /// The stage keys of the run (which cached stages the results came from).
     pub cache_keys: BTreeMap<String, String>,
 }

@@ -257,6 +257,13 @@ impl ExperimentConfig {
                     .into(),
             ));
         }
+        if b.offset_gate_healthy_spread && gate == 0.0 {
+            return Err(bad(
+                "bank.offset_gate_healthy_spread",
+                "the healthy spread is the movement gate's: it needs bank.offset_gate_clip > 0"
+                    .into(),
+            ));
+        }
         let [lo, hi] = self.twin.faults.offset_units;
         if gate > 0.0 && lo >= hi {
             return Err(bad(

@@ -261,6 +261,12 @@ pub struct BankSection {
     /// cannot be the diagnosis. Needs `filter.augmented.offset_restart = "movement"`; `0` turns
     /// the gate off (default: `0.0`).
     pub offset_gate_clip: f64,
+    /// Whether the gate's null hypothesis has a healthy end error: per offset observer, the
+    /// variance of the offset its movements show on the healthy runs of the twin calibration
+    /// split (a fit robust to outlying movements, per grid point of the selection), so that a healthy arm's
+    /// end errors, its own joint's and what the other joints' do to the end effector, are not
+    /// taken for a fault. Needs `offset_gate_clip > 0` (default: `false`).
+    pub offset_gate_healthy_spread: bool,
     /// Jacobians of the physics-twin bank: forward differences with a relative step of 1e-3,
     /// since rapier computes in `f32` (default: `{ relative_step = 1e-3 }`).
     pub physics_jacobian: twinfault_filter::JacobianConfig,
@@ -291,6 +297,7 @@ impl Default for BankSection {
             change_point_onset_grid: vec![twinfault_filter::OnsetSource::LikelihoodChangePoint],
             known_onset_s: 0.5,
             offset_gate_clip: 0.0,
+            offset_gate_healthy_spread: false,
             physics_jacobian: twinfault_filter::JacobianConfig {
                 relative_step: Some(1e-3),
                 ..twinfault_filter::JacobianConfig::default()

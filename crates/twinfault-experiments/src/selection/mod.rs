@@ -49,10 +49,11 @@
 //! and are scored on all runs as above, so a point that would have been kept is never lost to
 //! the halving unless it was that far behind; the dropped rows stay in the table, marked.
 
-use twinfault_data::Trajectory;
+use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
     BankConfig, Calibration, CalibrationConfig, DetectionStatistic, Diagnosis, DynamicsModel, Mode,
-    NominalStatistics, OnsetChoice, OnsetProfile, OnsetSource, calibrate, log_score_prices,
+    MovementData, NominalStatistics, OffsetGate, OnsetChoice, OnsetProfile, OnsetSource, calibrate,
+    fit_healthy_variance, log_score_prices,
 };
 
 use crate::error::ExperimentError;
@@ -109,6 +110,9 @@ pub struct SelectionContext<'a, M, I> {
     pub margin_clips: &'a [f64],
     /// Successive halving over the runs (`None`: every grid point runs on all of them).
     pub halving: Option<Halving>,
+    /// Whether each grid point's offset gate gets the healthy spread its healthy runs show
+    /// ([`fit_gate_spread`]).
+    pub gate_healthy_spread: bool,
 }
 
 /// The bank a selection runs: its base configuration and the grid it is chosen from.
@@ -271,6 +275,25 @@ where
             diagnosed[g] = Some(d);
         }
     }
+    // Per grid point, its gate with the healthy spread fitted on the runs it has diagnosed.
+    let mut gates: Vec<Option<OffsetGate>> = vec![None; grid.len()];
+    let fit_gates = |diagnosed: &mut [Option<Vec<Diagnosis>>],
+                     gates: &mut [Option<OffsetGate>],
+                     runs: &[&Trajectory]| {
+        let Some(gate) = base.augmented.offset_gate.as_ref() else {
+            return;
+        };
+        if !ctx.gate_healthy_spread {
+            return;
+        }
+        let healthy = Condition::Healthy.id(ctx.diagnosed);
+        for (d, g) in diagnosed.iter_mut().zip(gates.iter_mut()) {
+            if let Some(d) = d {
+                *g = Some(fit_gate_spread(gate, d, |i| runs[i].label == healthy));
+            }
+        }
+    };
+    fit_gates(&mut diagnosed, &mut gates, &round_runs);
     let mut dropped_rows: Vec<(SelectionRow, Record)> = Vec::new();
     if let Some(h) = ctx.halving {
         let mut rows = Vec::new();
@@ -317,6 +340,7 @@ where
             })
             .collect();
     }
+    fit_gates(&mut diagnosed, &mut gates, ctx.runs);
     let scoring = Scoring::new(ctx, bank, ctx.runs);
     let (records, point_of) = scoring.score_grid(bank, &diagnosed, table)?;
     let (folds, healthy) = (&scoring.folds, &scoring.healthy);
@@ -371,12 +395,14 @@ where
         table.push(r);
     }
     let point = point_of[kept];
-    let cfg = point_config(base, q, xyz_states, &grid[point]);
+    let mut cfg = point_config(base, q, xyz_states, &grid[point]);
+    if let Some(gate) = gates[point].take() {
+        cfg.augmented.offset_gate = Some(gate);
+    }
     let diagnoses = diagnosed[point].take().unwrap_or_default();
     let healthy_stats: Vec<NominalStatistics> =
         healthy.iter().map(|&i| diagnoses[i].nominal).collect();
     let cal = calibrate(&healthy_stats, ctx.calibration)?;
-    let mut cfg = cfg;
     cfg.score.trim_fraction = row.trim_fraction;
     cfg.decision = row.protocol.rule();
     if row.protocol == Protocol::PricedArgmin {
@@ -390,6 +416,46 @@ where
     cfg.detection.statistic = statistic;
     cal.apply(&mut cfg.detection)?;
     Ok((cfg, cal))
+}
+
+/// `gate` with the healthy spread of each offset observer's input fitted on the movements of
+/// the diagnoses that `healthy` picks (by index), and every one of `diagnoses` judged under it
+/// ([`Diagnosis::regate`]): the variance a healthy arm's offset shows, per offset observer
+/// ([`fit_healthy_variance`]).
+pub fn fit_gate_spread(
+    gate: &OffsetGate,
+    diagnoses: &mut [Diagnosis],
+    healthy: impl Fn(usize) -> bool,
+) -> OffsetGate {
+    let mut fitted = gate.clone();
+    let inputs = diagnoses
+        .first()
+        .map(|d| d.modes.iter().filter_map(|m| m.offset_input()).max())
+        .unwrap_or_default();
+    fitted.healthy_variance = match inputs {
+        Some(last) => (0..=last)
+            .map(|input| {
+                let movements: Vec<MovementData> = diagnoses
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| healthy(*i))
+                    .flat_map(|(_, d)| {
+                        d.modes
+                            .iter()
+                            .zip(&d.offset_movements)
+                            .filter(|(m, _)| m.offset_input() == Some(input))
+                            .flat_map(|(_, moves)| moves.iter().copied())
+                    })
+                    .collect();
+                fit_healthy_variance(&movements)
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    for d in diagnoses.iter_mut() {
+        d.regate(&fitted);
+    }
+    fitted
 }
 
 /// The grid points that share one bank run: those differing only in a change-point onset (or

@@ -223,3 +223,60 @@ fn a_price_multiplies_the_score_and_can_turn_the_decision() {
     assert_eq!(twinfault_filter::priced_argmin(&score, &prices), Some(0));
     assert_eq!(twinfault_filter::priced_argmin(&score, &[0.0; 3]), Some(1));
 }
+
+/// The gate's healthy spread is fitted per offset observer's input on the healthy diagnoses
+/// only, and every diagnosis is judged under the fitted gate.
+#[test]
+fn the_gates_healthy_spread_is_fitted_on_the_healthy_runs_only() {
+    let modes = vec![
+        Mode::Nominal,
+        Mode::OffsetAugmented { input: 0 },
+        Mode::OffsetAugmented { input: 1 },
+    ];
+    let with_movements = |offsets: [f64; 2]| {
+        let mut d = diagnosis(vec![1.0, 1.0, 1.0]);
+        d.modes.clone_from(&modes);
+        let moves = |o: f64| {
+            (0..40)
+                .map(|k| MovementData {
+                    offset: if k % 2 == 0 { o } else { -o },
+                    variance: 1e-6,
+                })
+                .collect::<Vec<_>>()
+        };
+        d.offset_movements = vec![Vec::new(), moves(offsets[0]), moves(offsets[1])];
+        d.offset_evidence = vec![None, Some(1.0), Some(1.0)];
+        d
+    };
+    // Healthy runs: input 0 scatters by 0.01, input 1 by 0.03; the faulty run by 0.1.
+    let mut diagnoses = vec![
+        with_movements([0.01, 0.03]),
+        with_movements([0.01, 0.03]),
+        with_movements([0.1, 0.1]),
+    ];
+    let gate = OffsetGate {
+        magnitude: [0.05, 0.2],
+        clip: 5.0,
+        healthy_variance: Vec::new(),
+    };
+    let fitted = fit_gate_spread(&gate, &mut diagnoses, |i| i < 2);
+    assert_eq!(fitted.healthy_variance.len(), 2);
+    // θ̂ = ±o exactly, s² = 1e-6: the median of o² / (s² + σ²) is χ²₁'s 0.4549 at
+    // σ² = o² / 0.4549 − s².
+    for (v, o) in fitted.healthy_variance.iter().zip([0.01f64, 0.03]) {
+        let expected = o * o / 0.454_936_4 - 1e-6;
+        assert!(
+            (v - expected).abs() < 1e-9,
+            "{v} for {o}: expected {expected}"
+        );
+    }
+    assert_eq!((fitted.magnitude, fitted.clip), (gate.magnitude, gate.clip));
+    for d in &diagnoses {
+        assert_eq!(d.offset_evidence[0], None);
+    }
+    // The healthy runs' offsets are no fault under the fitted gate; the faulty run's still are.
+    assert!(diagnoses[0].offset_evidence[1].unwrap() < 0.0);
+    assert!(diagnoses[0].offset_evidence[2].unwrap() < 0.0);
+    assert!(diagnoses[2].offset_evidence[1].unwrap() > 0.0);
+    assert!(diagnoses[2].offset_evidence[2].unwrap() > 0.0);
+}

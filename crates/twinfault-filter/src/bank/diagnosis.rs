@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::config::DecisionRule;
 use super::score::ScoreConfig;
 use crate::error::FilterError;
+use crate::gate::{MovementData, OffsetGate};
 use crate::modes::Mode;
 
 /// Per-step records of every observer, for figures (only with `trace = true`).
@@ -127,6 +128,11 @@ pub struct Diagnosis {
     /// observer whose evidence is not positive scores `+inf`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub offset_evidence: Vec<Option<f64>>,
+    /// Per observer, what the data of each of its movements said on its offset (offset
+    /// observers only, the uninformative movements left out; empty without a gate): enough to
+    /// judge the evidence under another gate ([`Diagnosis::regate`]) without rerunning the bank.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub offset_movements: Vec<Vec<MovementData>>,
     /// Per observer, the RMSE of every candidate onset of its [`OnsetProfile`] refinement
     /// (empty for an observer that was not refined; empty altogether when none was).
     ///
@@ -188,6 +194,16 @@ impl Diagnosis {
             .collect();
         gate_scores(&mut scores, &self.offset_evidence);
         Ok(scores)
+    }
+
+    /// Judges the offset observers' evidence under `gate` instead of the bank's (the bank must
+    /// have run with a gate, which recorded the movements): `offset_evidence` becomes what a bank
+    /// configured with `gate` would have recorded, so [`scores_with`](Self::scores_with) scores
+    /// as that bank would. The bank's own verdict (`score`, `predicted`) is left as it was.
+    pub fn regate(&mut self, gate: &OffsetGate) {
+        if !self.offset_movements.is_empty() {
+            self.offset_evidence = offset_evidence(gate, &self.modes, &self.offset_movements);
+        }
     }
 
     /// Whether observer `index`'s decision has no number behind it: the observer failed
@@ -270,6 +286,23 @@ pub fn priced_argmin(score: &[f64], prices: &[f64]) -> Option<usize> {
         }
     }
     best.map(|(i, _)| i)
+}
+
+/// Per observer, the clipped evidence summed over its movements under `gate` (offset
+/// observers only).
+pub(crate) fn offset_evidence(
+    gate: &OffsetGate,
+    modes: &[Mode],
+    movements: &[Vec<MovementData>],
+) -> Vec<Option<f64>> {
+    modes
+        .iter()
+        .zip(movements)
+        .map(|(mode, moves)| {
+            mode.offset_input()
+                .map(|input| moves.iter().fold(0.0, |e, &d| e + gate.term(d, input)))
+        })
+        .collect()
 }
 
 /// `+inf` for the score of every observer whose gate evidence is not positive (see

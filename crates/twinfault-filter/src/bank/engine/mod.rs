@@ -42,30 +42,51 @@ pub(crate) struct Observer<Mem> {
     /// per candidate, its RMSE and window means; empty when not refined.
     profile: Vec<(f64, Vec<f64>)>,
     /// An offset observer's movement gate (see [`OffsetGate`](crate::OffsetGate)): the first step
-    /// of its current movement, and the clipped evidence of the movements before it.
+    /// of its current movement, and what the data of each movement before it said on the offset
+    /// (the uninformative ones left out).
     segment_start: usize,
-    gate_evidence: f64,
+    movements: Vec<crate::MovementData>,
 }
 
 impl<Mem: Clone> Observer<Mem> {
-    /// The gate evidence of the movements up to step `end`: those already closed, and the one
-    /// that started at `segment_start`, judged from the offset's current posterior (the offset
-    /// is state `n`; its prior is the restart's variance widened by the random walk).
-    fn evidence_until(
+    /// Closes the movement that started at `segment_start` at step `end` (nothing when it is
+    /// empty): records what its data said on the offset, from the offset's current posterior
+    /// (the offset is state `n`; its prior is the restart's variance widened by the random walk).
+    fn close_movement(&mut self, augmented: &crate::AugmentedConfig, n: usize, end: usize) {
+        if let Some(data) = self.open_movement(augmented, n, end) {
+            self.movements.push(data);
+        }
+        self.segment_start = self.segment_start.max(end);
+    }
+
+    /// What the data of the movement that started at `segment_start` said on the offset up to
+    /// step `end` (`None`: nothing yet, or nothing informative).
+    fn open_movement(
         &self,
-        gate: &crate::OffsetGate,
         augmented: &crate::AugmentedConfig,
         n: usize,
         end: usize,
-    ) -> f64 {
+    ) -> Option<crate::MovementData> {
         if end <= self.segment_start {
-            return self.gate_evidence;
+            return None;
         }
         let steps = (end - self.segment_start) as f64;
         let prior =
             augmented.offset_initial_variance + steps * augmented.offset_random_walk_variance;
         let (mean, variance) = (self.core.state()[n], self.core.covariance()[(n, n)]);
-        self.gate_evidence + gate.movement_term(mean, variance, prior)
+        crate::movement_data(mean, variance, prior)
+    }
+
+    /// Every movement's data up to step `end`: the closed ones and the open one.
+    fn movements_until(
+        &self,
+        augmented: &crate::AugmentedConfig,
+        n: usize,
+        end: usize,
+    ) -> Vec<crate::MovementData> {
+        let mut all = self.movements.clone();
+        all.extend(self.open_movement(augmented, n, end));
+        all
     }
 
     /// Back to the start of a trajectory at `x0`: the filter reset, the records cleared, a plain
@@ -81,7 +102,7 @@ impl<Mem: Clone> Observer<Mem> {
         self.hold = None;
         self.profile.clear();
         self.segment_start = 0;
-        self.gate_evidence = 0.0;
+        self.movements.clear();
         self.trace_s = f64::NAN;
         self.onset = if matches!(self.mode, Mode::Stuck { .. }) {
             usize::MAX
@@ -234,7 +255,7 @@ impl<M: DynamicsModel> Engine<M> {
                 trace_x: Vec::new(),
                 profile: Vec::new(),
                 segment_start: 0,
-                gate_evidence: 0.0,
+                movements: Vec::new(),
             });
         }
         let detector = ResidualDetector::new(&raw.detection)?;

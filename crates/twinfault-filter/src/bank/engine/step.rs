@@ -47,9 +47,10 @@ impl<M: DynamicsModel> Engine<M> {
                 let augmented = &self.cfg.raw.augmented;
                 if self.movement_start && augmented.offset_restart == OffsetRestart::Movement {
                     let n = self.x0.len();
-                    // The movement that ends here is judged once (the first of the two calls).
-                    if let Some(gate) = &augmented.offset_gate {
-                        o.gate_evidence = o.evidence_until(gate, augmented, n, k);
+                    // The movement that ends here is recorded once (the first of the two
+                    // calls; the second finds it empty).
+                    if augmented.offset_gate.is_some() {
+                        o.close_movement(augmented, n, k);
                     }
                     o.segment_start = k;
                     o.core

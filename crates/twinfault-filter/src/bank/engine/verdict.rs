@@ -3,7 +3,7 @@
 //! observers' records.
 
 use super::Engine;
-use crate::bank::diagnosis::{argmin_by, gate_scores};
+use crate::bank::diagnosis::{argmin_by, gate_scores, offset_evidence};
 use crate::bank::{Diagnosis, NominalStatistics, OnsetSource, Trace};
 use crate::detect::{Detection, DetectionStatistic};
 use crate::mmae::ModeProbabilities;
@@ -135,15 +135,18 @@ impl<M: DynamicsModel> Engine<M> {
         let visible = &self.obs[..self.visible];
         let rmse: Vec<f64> = (0..self.visible).map(|i| self.trajectory_rmse(i)).collect();
         let augmented = &self.cfg.raw.augmented;
-        let offset_evidence: Vec<Option<f64>> = match &augmented.offset_gate {
-            Some(gate) => visible
+        let offset_movements: Vec<Vec<crate::MovementData>> = match &augmented.offset_gate {
+            Some(_) => visible
                 .iter()
-                .map(|o| {
-                    o.mode
-                        .offset_input()
-                        .map(|_| o.evidence_until(gate, augmented, self.x0.len(), steps))
+                .map(|o| match o.mode.offset_input() {
+                    Some(_) => o.movements_until(augmented, self.x0.len(), steps),
+                    None => Vec::new(),
                 })
                 .collect(),
+            None => Vec::new(),
+        };
+        let offset_evidence = match &augmented.offset_gate {
+            Some(gate) => offset_evidence(gate, &modes, &offset_movements),
             None => Vec::new(),
         };
         let mut score: Vec<f64> = visible
@@ -233,6 +236,7 @@ impl<M: DynamicsModel> Engine<M> {
             score_window: self.cfg.raw.score.window,
             prices: self.cfg.raw.prices.clone(),
             offset_evidence,
+            offset_movements,
             profile_rmse: if self.refined {
                 visible
                     .iter()
