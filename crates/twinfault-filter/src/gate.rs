@@ -78,19 +78,6 @@ impl OffsetGate {
         Ok(())
     }
 
-    /// The clipped evidence of one movement whose offset ended at posterior `N(mean, variance)`
-    /// from the prior `N(0, prior_variance)`, for the offset of `input`: 0 when the movement
-    /// carried no information.
-    pub fn movement_term(
-        &self,
-        mean: f64,
-        variance: f64,
-        prior_variance: f64,
-        input: usize,
-    ) -> f64 {
-        movement_data(mean, variance, prior_variance).map_or(0.0, |data| self.term(data, input))
-    }
-
     /// The clipped evidence of one movement whose data say `N(θ̂, s²)` on the offset of `input`
     /// ([`movement_data`]).
     pub fn term(&self, data: MovementData, input: usize) -> f64 {
@@ -322,10 +309,12 @@ mod tests {
             clip: 3.0,
             healthy_variance: Vec::new(),
         };
-        let (m, p) = posterior(0.0, 1e-6);
-        assert_eq!(gate.movement_term(m, p, PRIOR, 0), -3.0);
-        let (m, p) = posterior(0.1, 1e-6);
-        assert_eq!(gate.movement_term(m, p, PRIOR, 0), 3.0);
+        let term = |theta: f64| {
+            let (m, p) = posterior(theta, 1e-6);
+            gate.term(movement_data(m, p, PRIOR).unwrap(), 0)
+        };
+        assert_eq!(term(0.0), -3.0);
+        assert_eq!(term(0.1), 3.0);
         assert!(gate.check().is_ok());
         let bad = OffsetGate {
             magnitude: [0.2, 0.1],

@@ -49,18 +49,18 @@ pub(crate) struct Observer<Mem> {
 }
 
 impl<Mem: Clone> Observer<Mem> {
-    /// Closes the movement that started at `segment_start` at step `end` (nothing when it is
-    /// empty): records what its data said on the offset, from the offset's current posterior
-    /// (the offset is state `n`; its prior is the restart's variance widened by the random walk).
+    /// Records what the data of the movement that started at `segment_start` said on the offset
+    /// up to step `end` (nothing when it is empty; the caller then starts the next movement).
     fn close_movement(&mut self, augmented: &crate::AugmentedConfig, n: usize, end: usize) {
         if let Some(data) = self.open_movement(augmented, n, end) {
             self.movements.push(data);
         }
-        self.segment_start = self.segment_start.max(end);
     }
 
     /// What the data of the movement that started at `segment_start` said on the offset up to
-    /// step `end` (`None`: nothing yet, or nothing informative).
+    /// step `end` (`None`: nothing yet, or nothing informative), from the offset's current
+    /// posterior (the offset is state `n`; its prior is the restart's variance widened by the
+    /// random walk).
     fn open_movement(
         &self,
         augmented: &crate::AugmentedConfig,

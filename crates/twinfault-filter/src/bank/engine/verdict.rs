@@ -135,19 +135,19 @@ impl<M: DynamicsModel> Engine<M> {
         let visible = &self.obs[..self.visible];
         let rmse: Vec<f64> = (0..self.visible).map(|i| self.trajectory_rmse(i)).collect();
         let augmented = &self.cfg.raw.augmented;
-        let offset_movements: Vec<Vec<crate::MovementData>> = match &augmented.offset_gate {
-            Some(_) => visible
-                .iter()
-                .map(|o| match o.mode.offset_input() {
-                    Some(_) => o.movements_until(augmented, self.x0.len(), steps),
-                    None => Vec::new(),
-                })
-                .collect(),
-            None => Vec::new(),
-        };
-        let offset_evidence = match &augmented.offset_gate {
-            Some(gate) => offset_evidence(gate, &modes, &offset_movements),
-            None => Vec::new(),
+        let (offset_movements, offset_evidence) = match &augmented.offset_gate {
+            Some(gate) => {
+                let movements: Vec<Vec<crate::MovementData>> = visible
+                    .iter()
+                    .map(|o| match o.mode.offset_input() {
+                        Some(_) => o.movements_until(augmented, self.x0.len(), steps),
+                        None => Vec::new(),
+                    })
+                    .collect();
+                let evidence = offset_evidence(gate, &modes, &movements);
+                (movements, evidence)
+            }
+            None => (Vec::new(), Vec::new()),
         };
         let mut score: Vec<f64> = visible
             .iter()
