@@ -30,7 +30,12 @@ const STAGES: [(&str, &[&str], &[&str]); 6] = [
     (
         "CLASSIFIER",
         &["twinfault-learn", "twinfault-data"],
-        &["src/prepare.rs", "src/datasets.rs", "src/evaluate.rs"],
+        &[
+            "src/classifier_stage.rs",
+            "src/prepare.rs",
+            "src/datasets.rs",
+            "src/evaluate.rs",
+        ],
     ),
     (
         "CALIBRATE",

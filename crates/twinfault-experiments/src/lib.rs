@@ -6,6 +6,7 @@
 pub mod artifacts;
 pub mod cache;
 mod calibrate_stage;
+mod classifier_stage;
 pub mod compare;
 pub mod config;
 pub mod datasets;

@@ -1,17 +1,18 @@
-//! The stages before the calibration: generate (twin), import (real), surrogate and
-//! classifier, each run or read from the cache, into the [`Prepared`] datasets and models.
+//! The stages up to the evaluation: generate (twin), import (real), then the surrogate and the
+//! calibration on this thread while the classifier trains on another
+//! ([`crate::classifier_stage`]), each run or read from the cache, into the [`Prepared`]
+//! datasets and models.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
 
 use twinfault_data::{Condition, Dataset, GlitchPolicy, Trajectory};
-use twinfault_learn::{
-    Classifier, ClassifierConfig, Surrogate, SurrogateConfig, train_classifier, train_surrogate,
-};
+use twinfault_learn::{Classifier, Surrogate, SurrogateConfig, train_surrogate};
 
 use crate::artifacts::{BANK_FILE, BankModels, ClassifierStageMeta, GenerateMeta, read_meta};
 use crate::cache::{Cache, StageOutcome, stage_key};
 use crate::calibrate_stage::calibrate_all;
+use crate::classifier_stage::{ClassifierInputs, classifier_stage};
 use crate::config::Experiment;
 use crate::datasets::{generate, import_real, real_set_name, split};
 use crate::error::ExperimentError;
@@ -133,9 +134,9 @@ pub(crate) fn prepare(
 
     let splits = split(&twin.trajectories, exp);
     let train = subset(&twin, &splits.train);
+    let test = subset(&twin, &splits.test);
 
-    // surrogate
-    let t0 = Instant::now();
+    // The surrogate's and the calibration's keys, known before either runs.
     // Whether training prints its progress changes nothing it computes.
     let surrogate_for_key = SurrogateConfig {
         quiet: false,
@@ -151,113 +152,6 @@ pub(crate) fn prepare(
             m,
         ),
     );
-    let (sur_dir, outcome) = cache.run(
-        "surrogate",
-        &sur_key,
-        forced(opts, Stage::Surrogate),
-        |dir| {
-            p.say(format!(
-                "training the surrogate on {} healthy twin trajectories",
-                train.iter().filter(|t| t.label == 0).count()
-            ));
-            let mut cfg = c.surrogate.clone();
-            cfg.quiet = cfg.quiet || opts.quiet;
-            let (model, report) = train_surrogate(&train, m, &cfg)?;
-            model.save(&dir.join("model"))?;
-            write_json(&dir.join("meta.json"), &report)
-        },
-    )?;
-    let surrogate = Surrogate::load(&sur_dir.join("model"))?;
-    let report: twinfault_learn::surrogate::TrainReport = read_meta(&sur_dir)?;
-    let seconds = t0.elapsed().as_secs_f64();
-    p.stage("surrogate", seconds, &outcome);
-    stages.push(("surrogate".into(), seconds, outcome));
-    keys.insert("surrogate".into(), sur_key.clone());
-
-    // classifier
-    let t0 = Instant::now();
-    let mut classifier = None;
-    let mut cls_outcome = StageOutcome::Cached;
-    if c.classifier.enabled {
-        let mut classifier_for_key = c.classifier.clone();
-        classifier_for_key.model.quiet = false;
-        let cls_key = stage_key(
-            "classifier",
-            &(
-                code::CLASSIFIER,
-                &gen_key,
-                &classifier_for_key,
-                &c.dataset.split,
-                m,
-                keys.get("import-drop"),
-                keys.get("import-group"),
-            ),
-        );
-        let test = subset(&twin, &splits.test);
-        let (cls_dir, outcome) = cache.run(
-            "classifier",
-            &cls_key,
-            forced(opts, Stage::Classifier),
-            |dir| {
-                let mut meta = ClassifierStageMeta {
-                    seeds: c.classifier.seeds.clone(),
-                    val_accuracy: Vec::new(),
-                    train_seconds: Vec::new(),
-                    kept_seed: c.classifier.seeds[0],
-                    test_counts: Vec::new(),
-                };
-                let mut best = f64::NEG_INFINITY;
-                for &seed in &c.classifier.seeds {
-                    p.say(format!(
-                        "training the LSTM classifier (seed {seed}) on {} twin trajectories",
-                        train.len()
-                    ));
-                    let cfg = ClassifierConfig {
-                        seed,
-                        quiet: c.classifier.model.quiet || opts.quiet,
-                        ..c.classifier.model.clone()
-                    };
-                    let (model, report) = train_classifier(&train, m, &cfg)?;
-                    let seed_dir = dir.join(format!("seed-{seed}"));
-                    model.save(&seed_dir)?;
-                    write_json(&seed_dir.join("report.json"), &report)?;
-                    let mut counts = BTreeMap::new();
-                    let mut sets: Vec<(String, &[Trajectory])> = vec![("twin_test".into(), &test)];
-                    for (name, _, data) in &real {
-                        sets.push((name.clone(), &data.trajectories));
-                    }
-                    for (name, trs) in sets {
-                        let pred = model.predict(trs)?;
-                        let correct = pred
-                            .iter()
-                            .zip(trs)
-                            .filter(|((l, _), t)| *l == t.label)
-                            .count();
-                        counts.insert(name, (correct, trs.len()));
-                    }
-                    meta.test_counts.push(counts);
-                    meta.val_accuracy.push(report.best_val_accuracy);
-                    meta.train_seconds.push(report.seconds);
-                    if report.best_val_accuracy > best {
-                        best = report.best_val_accuracy;
-                        meta.kept_seed = seed;
-                    }
-                }
-                write_json(&dir.join("meta.json"), &meta)
-            },
-        )?;
-        cls_outcome = outcome;
-        let meta: ClassifierStageMeta = read_meta(&cls_dir)?;
-        let model = Classifier::load(&cls_dir.join(format!("seed-{}", meta.kept_seed)))?;
-        classifier = Some((model, meta));
-        keys.insert("classifier".into(), cls_key);
-    }
-    let seconds = t0.elapsed().as_secs_f64();
-    p.stage("classifier", seconds, &cls_outcome);
-    stages.push(("classifier".into(), seconds, cls_outcome));
-
-    // calibrate
-    let t0 = Instant::now();
     let cal_key = stage_key(
         "calibrate",
         &(
@@ -270,15 +164,137 @@ pub(crate) fn prepare(
             m,
         ),
     );
+    // The classifier needs neither, so it trains on a thread of its own meanwhile; it draws its
+    // progress bar only when neither of them will draw one.
+    let busy =
+        |stage: Stage, name: &str, key: &str| forced(opts, stage) || !cache.is_complete(name, key);
+    let draw_bars = !busy(Stage::Surrogate, "surrogate", &sur_key)
+        && !busy(Stage::Calibrate, "calibrate", &cal_key);
+    let import_keys = [keys.get("import-drop"), keys.get("import-group")].map(|k| k.cloned());
+    let inputs = ClassifierInputs {
+        train: &train,
+        test: &test,
+        real: &real,
+        generate_key: &gen_key,
+        import_keys: [import_keys[0].as_deref(), import_keys[1].as_deref()],
+    };
+    let (classifier, trained) = std::thread::scope(|s| {
+        let background = s.spawn(|| classifier_stage(exp, opts, cache, &inputs, draw_bars));
+        let trained = surrogate_and_calibrate(
+            exp,
+            opts,
+            cache,
+            &twin,
+            &splits,
+            &train,
+            [&sur_key, &cal_key],
+        );
+        let classifier = background
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (classifier, trained)
+    });
+    // (A failure of the surrogate or the calibration is reported once the classifier is done,
+    // after the classifier's own, if it failed too.)
+    let classifier = classifier?;
+    let trained = trained?;
+    stages.push((
+        "surrogate".into(),
+        trained.surrogate_seconds,
+        trained.surrogate_outcome,
+    ));
+    keys.insert("surrogate".into(), sur_key);
+    stages.push(("classifier".into(), classifier.seconds, classifier.outcome));
+    if let Some(key) = classifier.key {
+        keys.insert("classifier".into(), key);
+    }
+    stages.push((
+        "calibrate".into(),
+        trained.calibrate_seconds,
+        trained.calibrate_outcome,
+    ));
+    keys.insert("calibrate".into(), cal_key);
+    let report = trained.report;
+
+    Ok(Prepared {
+        twin,
+        real,
+        surrogate: trained.surrogate,
+        surrogate_training: TrainingSummary {
+            epochs_run: report.epochs_run,
+            best_epoch: report.best_epoch,
+            stopped: report.stopped.name().into(),
+            seconds: report.seconds,
+        },
+        surrogate_validation: report.val_ids,
+        classifier: classifier.classifier,
+        bank: trained.bank,
+        generate_meta,
+        keys,
+        stages,
+    })
+}
+
+/// What the surrogate and calibrate stages leave.
+struct Trained {
+    surrogate: Surrogate,
+    report: twinfault_learn::surrogate::TrainReport,
+    surrogate_seconds: f64,
+    surrogate_outcome: StageOutcome,
+    bank: BankModels,
+    calibrate_seconds: f64,
+    calibrate_outcome: StageOutcome,
+}
+
+/// Runs (or reads from `cache`) the surrogate stage and then the calibrate stage, under their
+/// keys `[surrogate, calibrate]`.
+fn surrogate_and_calibrate(
+    exp: &Experiment,
+    opts: &RunOptions,
+    cache: &Cache,
+    twin: &Dataset,
+    splits: &crate::datasets::Splits,
+    train: &[Trajectory],
+    [sur_key, cal_key]: [&str; 2],
+) -> Result<Trained, ExperimentError> {
+    let c = &exp.config;
+    let p = Progress { quiet: opts.quiet };
+    let m = exp.diagnosed();
+
+    // surrogate
+    let t0 = Instant::now();
+    let (sur_dir, surrogate_outcome) = cache.run(
+        "surrogate",
+        sur_key,
+        forced(opts, Stage::Surrogate),
+        |dir| {
+            p.say(format!(
+                "training the surrogate on {} healthy twin trajectories",
+                train.iter().filter(|t| t.label == 0).count()
+            ));
+            let mut cfg = c.surrogate.clone();
+            cfg.quiet = cfg.quiet || opts.quiet;
+            let (model, report) = train_surrogate(train, m, &cfg)?;
+            model.save(&dir.join("model"))?;
+            write_json(&dir.join("meta.json"), &report)
+        },
+    )?;
+    let surrogate = Surrogate::load(&sur_dir.join("model"))?;
+    let report: twinfault_learn::surrogate::TrainReport = read_meta(&sur_dir)?;
+    let surrogate_seconds = t0.elapsed().as_secs_f64();
+    p.stage("surrogate", surrogate_seconds, &surrogate_outcome);
+
+    // calibrate
+    let t0 = Instant::now();
     let calibration_set: Vec<&Trajectory> = splits
         .calibration
         .iter()
         .map(|&i| &twin.trajectories[i])
         .filter(|t| t.label == Condition::Healthy.id(m))
         .collect();
-    let (cal_dir, outcome) = cache.run(
+    let (cal_dir, calibrate_outcome) = cache.run(
         "calibrate",
-        &cal_key,
+        cal_key,
         forced(opts, Stage::Calibrate),
         |dir| {
             p.say(format!(
@@ -297,26 +313,15 @@ pub(crate) fn prepare(
         },
     )?;
     let bank: BankModels = crate::results::read_json(&cal_dir.join(BANK_FILE))?;
-    let seconds = t0.elapsed().as_secs_f64();
-    p.stage("calibrate", seconds, &outcome);
-    stages.push(("calibrate".into(), seconds, outcome));
-    keys.insert("calibrate".into(), cal_key);
-
-    Ok(Prepared {
-        twin,
-        real,
+    let calibrate_seconds = t0.elapsed().as_secs_f64();
+    p.stage("calibrate", calibrate_seconds, &calibrate_outcome);
+    Ok(Trained {
         surrogate,
-        surrogate_training: TrainingSummary {
-            epochs_run: report.epochs_run,
-            best_epoch: report.best_epoch,
-            stopped: report.stopped.name().into(),
-            seconds: report.seconds,
-        },
-        surrogate_validation: report.val_ids,
-        classifier,
+        report,
+        surrogate_seconds,
+        surrogate_outcome,
         bank,
-        generate_meta,
-        keys,
-        stages,
+        calibrate_seconds,
+        calibrate_outcome,
     })
 }

@@ -247,6 +247,8 @@ pub struct Metrics {
     #[serde(default)]
     pub calibration: Option<CalibrationSummary>,
     /// Wall time per stage (s); a stage that came from the cache took only the time to find it.
+    /// The classifier trains beside the surrogate and calibrate stages, so its time overlaps
+    /// theirs: `total_before_figures` is the run's own wall time, not the stages' sum.
     #[serde(default)]
     pub stage_seconds: BTreeMap<String, f64>,
     /// Per stage, whether it came from the cache in the run that wrote these metrics.

@@ -74,7 +74,9 @@ struct KillPoint {
 fn a_run_stopped_anywhere_resumes_and_ends_with_the_uninterrupted_results() {
     let tmp = tempfile::tempdir().unwrap();
 
-    // The uninterrupted run, and how long each of its stages took.
+    // The uninterrupted run, and how long each of its stages took (from the previous stage's
+    // line: the classifier trains beside the surrogate, so its line may come first, and then
+    // its time is 0 and the calibration's counts from it).
     let reference = tmp.path().join("reference");
     let started = Instant::now();
     let (status, events) = Running::start(&os(&run_args(&reference))).finish();

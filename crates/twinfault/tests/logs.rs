@@ -34,17 +34,25 @@ fn a_batch_run_logs_every_stage_as_json_lines() {
         .filter(|e| e["event"] == "stage")
         .map(|e| e["stage"].as_str().unwrap())
         .collect();
+    // The classifier trains beside the surrogate and the calibration, so its line comes
+    // anywhere between the import's and the evaluation's; the others keep their order.
+    let others: Vec<&str> = stages
+        .iter()
+        .copied()
+        .filter(|&s| s != "classifier")
+        .collect();
     assert_eq!(
-        stages,
-        [
-            "generate",
-            "import",
-            "surrogate",
-            "classifier",
-            "calibrate",
-            "evaluate"
-        ]
+        others,
+        ["generate", "import", "surrogate", "calibrate", "evaluate"],
+        "{stages:?}"
     );
+    let at = |name: &str| stages.iter().position(|&s| s == name);
+    let classifier = at("classifier").expect("the classifier stage is logged");
+    assert!(
+        at("import") < Some(classifier) && Some(classifier) < at("evaluate"),
+        "{stages:?}"
+    );
+    assert_eq!(stages.len(), 6, "{stages:?}");
     assert!(
         events
             .iter()
