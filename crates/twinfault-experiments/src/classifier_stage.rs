@@ -1,8 +1,9 @@
 //! The classifier stage: the LSTM-only baseline, trained on the twin training split once per
 //! configured seed (the best validation accuracy kept) and counted on the twin test and real
 //! sets. Nothing after it but the evaluation needs it, so [`crate::prepare`] runs it on a thread
-//! of its own beside the surrogate and calibrate stages: its training keeps one core busy, and
-//! the surrogate's two training threads leave about a third of the other idle.
+//! of its own beside the surrogate and calibrate stages. Its training uses one core and the
+//! surrogate's two threads do not keep both busy: side by side the two trainings ran at 1.36
+//! times the speed of one alone (paper.toml, 2 cores, results/paper/NOTES.md).
 
 use std::collections::BTreeMap;
 use std::time::Instant;
