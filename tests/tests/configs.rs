@@ -124,6 +124,14 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &["physics_bank.q_scale_grid", "positive"],
         ),
         (
+            &with("[bank]\npaper_q_scale_grid = [0.1, -1.0]"),
+            &["bank.paper_q_scale_grid", "positive"],
+        ),
+        (
+            &with("[bank]\npaper_q_xyz_scale_grid = []"),
+            &["bank.paper_q_xyz_scale_grid", "positive"],
+        ),
+        (
             &with("[bank]\nllr_clip_grid = [0.1, -1.0]"),
             &["bank.llr_clip_grid", "positive"],
         ),

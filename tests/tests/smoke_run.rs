@@ -222,7 +222,24 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         if bank == "mekf_surrogate_augmented" {
             assert!(!dropped.is_empty(), "{bank}: nothing dropped");
         }
+        // Each surrogate bank runs on its own grid of smoke.toml's: the paper's bank on
+        // `paper_q_*_scale_grid`, the augmented one on the default 3 x 3.
+        let factors: std::collections::BTreeSet<(String, String)> = rows
+            .iter()
+            .chain(&dropped)
+            .map(|r| (r["q_scale"].to_string(), r["q_xyz_scale"].to_string()))
+            .collect();
+        match bank {
+            "mekf_surrogate" => assert_eq!(factors.len(), 2, "{bank}: {factors:?}"),
+            "mekf_surrogate_augmented" => assert_eq!(factors.len(), 9, "{bank}: {factors:?}"),
+            _ => {}
+        }
         if bank == "mekf_surrogate" {
+            assert!(
+                rows.iter().all(|r| r["q_scale"] == 1.0
+                    && [0.1, 1.0].contains(&r["q_xyz_scale"].as_f64().unwrap())),
+                "{bank}"
+            );
             let profiled = rows
                 .iter()
                 .filter(|r| r["onset_profile_span"] == 10)

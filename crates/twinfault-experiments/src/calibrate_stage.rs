@@ -187,15 +187,27 @@ pub(crate) fn calibrate_all(
         onset: None,
         onset_profile: None,
     };
-    let grid: Vec<GridPoint> = if section.select_on_twin {
-        section
-            .q_scale_grid
-            .iter()
-            .flat_map(|&j| section.q_xyz_scale_grid.iter().map(move |&x| point(j, x)))
-            .collect()
-    } else {
-        vec![point(1.0, 1.0)]
+    let cross = |joint: &[f64], xyz: &[f64]| -> Vec<GridPoint> {
+        if section.select_on_twin {
+            joint
+                .iter()
+                .flat_map(|&j| xyz.iter().map(move |&x| point(j, x)))
+                .collect()
+        } else {
+            vec![point(1.0, 1.0)]
+        }
     };
+    let grid = cross(&section.q_scale_grid, &section.q_xyz_scale_grid);
+    let paper_factors = cross(
+        section
+            .paper_q_scale_grid
+            .as_deref()
+            .unwrap_or(&section.q_scale_grid),
+        section
+            .paper_q_xyz_scale_grid
+            .as_deref()
+            .unwrap_or(&section.q_xyz_scale_grid),
+    );
     let margin_clips = if section.select_on_twin {
         section.margin_clip_grid.clone()
     } else {
@@ -240,8 +252,8 @@ pub(crate) fn calibrate_all(
         )
     };
     let mut paper_grid =
-        Vec::with_capacity(grid.len() * drifts.len() * onsets.len() * profiles.len());
-    for p in &grid {
+        Vec::with_capacity(paper_factors.len() * drifts.len() * onsets.len() * profiles.len());
+    for p in &paper_factors {
         for &d in &drifts {
             for &o in &onsets {
                 for &profile in &profiles {

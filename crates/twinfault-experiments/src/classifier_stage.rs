@@ -32,8 +32,9 @@ pub(crate) struct ClassifierStage {
 pub(crate) struct ClassifierInputs<'a> {
     /// The twin training split.
     pub(crate) train: &'a [Trajectory],
-    /// The twin test split.
-    pub(crate) test: &'a [Trajectory],
+    /// The twin dataset and its test split (indices), copied only when the stage trains.
+    pub(crate) twin: &'a twinfault_data::Dataset,
+    pub(crate) test: &'a [usize],
     /// The real test sets: name, glitch policy, dataset.
     pub(crate) real: &'a [(String, GlitchPolicy, twinfault_data::Dataset)],
     /// The stage keys it depends on: generate, and each import's (by policy name).
@@ -87,6 +88,7 @@ pub(crate) fn classifier_stage(
                     test_counts: Vec::new(),
                 };
                 let mut best = f64::NEG_INFINITY;
+                let test = crate::prepare::subset(inputs.twin, inputs.test);
                 for &seed in &c.classifier.seeds {
                     p.say(format!(
                         "training the LSTM classifier (seed {seed}) on {} twin trajectories{}",
@@ -108,8 +110,7 @@ pub(crate) fn classifier_stage(
                     model.save(&seed_dir)?;
                     write_json(&seed_dir.join("report.json"), &report)?;
                     let mut counts = BTreeMap::new();
-                    let mut sets: Vec<(String, &[Trajectory])> =
-                        vec![("twin_test".into(), inputs.test)];
+                    let mut sets: Vec<(String, &[Trajectory])> = vec![("twin_test".into(), &test)];
                     for (name, _, data) in inputs.real {
                         sets.push((name.clone(), &data.trajectories));
                     }

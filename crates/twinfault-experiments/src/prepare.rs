@@ -37,7 +37,7 @@ pub(crate) struct Prepared {
     pub(crate) stages: Vec<(String, f64, StageOutcome)>,
 }
 
-fn subset(data: &Dataset, idx: &[usize]) -> Vec<Trajectory> {
+pub(crate) fn subset(data: &Dataset, idx: &[usize]) -> Vec<Trajectory> {
     idx.iter().map(|&i| data.trajectories[i].clone()).collect()
 }
 
@@ -134,7 +134,6 @@ pub(crate) fn prepare(
 
     let splits = split(&twin.trajectories, exp);
     let train = subset(&twin, &splits.train);
-    let test = subset(&twin, &splits.test);
 
     // The surrogate's and the calibration's keys, known before either runs.
     // Whether training prints its progress changes nothing it computes.
@@ -170,13 +169,13 @@ pub(crate) fn prepare(
         |stage: Stage, name: &str, key: &str| forced(opts, stage) || !cache.is_complete(name, key);
     let draw_bars = !busy(Stage::Surrogate, "surrogate", &sur_key)
         && !busy(Stage::Calibrate, "calibrate", &cal_key);
-    let import_keys = [keys.get("import-drop"), keys.get("import-group")].map(|k| k.cloned());
     let inputs = ClassifierInputs {
         train: &train,
-        test: &test,
+        twin: &twin,
+        test: &splits.test,
         real: &real,
         generate_key: &gen_key,
-        import_keys: [import_keys[0].as_deref(), import_keys[1].as_deref()],
+        import_keys: ["import-drop", "import-group"].map(|k| keys.get(k).map(String::as_str)),
     };
     let (classifier, trained) = std::thread::scope(|s| {
         let background = s.spawn(|| classifier_stage(exp, opts, cache, &inputs, draw_bars));

@@ -240,6 +240,14 @@ impl ExperimentConfig {
         ] {
             grid((path, key), values, positive, "positive factors")?;
         }
+        for (key, values) in [
+            ("bank.paper_q_scale_grid", &b.paper_q_scale_grid),
+            ("bank.paper_q_xyz_scale_grid", &b.paper_q_xyz_scale_grid),
+        ] {
+            if let Some(values) = values {
+                grid((path, key), values, positive, "positive factors")?;
+            }
+        }
         let gate = b.offset_gate_clip;
         if !(gate.is_finite() && gate >= 0.0) {
             return Err(bad(

@@ -220,6 +220,16 @@ pub struct BankSection {
     /// Candidate factors on the estimated `Q` of the end-effector states (default:
     /// `[0.01, 0.1, 1.0]`).
     pub q_xyz_scale_grid: Vec<f64>,
+    /// The paper's bank's own candidate factors on the joint states' `Q`, in place of
+    /// `q_scale_grid` (its known-onset variant runs the row it keeps); the augmented bank, and
+    /// with it the likelihood-ratio clip the paper's bank's onset observers share, keeps
+    /// `q_scale_grid` (default: `q_scale_grid`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paper_q_scale_grid: Option<Vec<f64>>,
+    /// The paper's bank's own candidate factors on the end-effector states' `Q`, in place of
+    /// `q_xyz_scale_grid` (default: `q_xyz_scale_grid`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paper_q_xyz_scale_grid: Option<Vec<f64>>,
     /// Candidate trim fractions of the observers' score (see `twinfault_filter::ScoreConfig`)
     /// for `select_on_twin` (default: `[0.0]`, the plain RMSE).
     pub trim_grid: Vec<f64>,
@@ -288,6 +298,8 @@ impl Default for BankSection {
             select_on_twin: true,
             q_scale_grid: vec![0.1, 1.0, 10.0],
             q_xyz_scale_grid: vec![0.01, 0.1, 1.0],
+            paper_q_scale_grid: None,
+            paper_q_xyz_scale_grid: None,
             trim_grid: vec![0.0],
             selection_folds: 5,
             margin_clip_grid: vec![MARGIN_CLIP],
