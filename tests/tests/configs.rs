@@ -137,6 +137,10 @@ fn malformed_configs_are_refused_with_the_key_named() {
         ),
         (&with("[bank]\nllr_clip_grid = []"), &["bank.llr_clip_grid"]),
         (
+            &with("[bank]\naugmented_onset = \"detection\""),
+            &["bank.augmented_onset", "likelihood_change_point"],
+        ),
+        (
             &with("[bank]\nmargin_clip_grid = [1.0, 0.0]"),
             &["bank.margin_clip_grid", "positive"],
         ),

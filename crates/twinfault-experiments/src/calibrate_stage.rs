@@ -305,7 +305,17 @@ pub(crate) fn calibrate_all(
 
     let (augmented, augmented_calibration) = if section.augmented {
         let mut aug = base.clone();
-        aug.modes = bank_modes(m, true, offsets);
+        if let Some(onset) = section.augmented_onset {
+            // Each stuck observer is the nominal one until the change point (dated by onset
+            // observers that estimate the stuck angle from the first step) and from there
+            // estimates the angle it holds, starting at that joint's estimate.
+            aug.modes = bank_modes(m, false, offsets);
+            aug.hold_values = surrogate_hold_values(m, true);
+            aug.onset = onset;
+            aug.augmented.estimate_held_value = true;
+        } else {
+            aug.modes = bank_modes(m, true, offsets);
+        }
         // The onset profile is the paper's bank's (its stuck observers hold from an onset).
         aug.onset_profile = twinfault_filter::OnsetProfile::default();
         aug.detection.statistic = section.augmented_detection;

@@ -323,10 +323,22 @@ impl<Mem: Clone> EkfCore<Mem> {
 
     /// Continues from an estimate saved from a filter of the same dimensions after `steps`
     /// updates: `x̂`, `P` (column-major) and the model memory. The filter then computes exactly
-    /// what the saved one computed next.
+    /// what the saved one computed next. An estimate of fewer states fills the leading ones;
+    /// the others start at 0 with no variance or correlation (for the caller to set).
     pub(crate) fn resume(&mut self, x: &[f64], cov: &[f64], memory: &Mem, steps: usize) {
-        self.x.as_mut_slice().copy_from_slice(x);
-        self.cov.as_mut_slice().copy_from_slice(cov);
+        let k = x.len();
+        if k == self.n {
+            self.x.as_mut_slice().copy_from_slice(x);
+            self.cov.as_mut_slice().copy_from_slice(cov);
+        } else {
+            // The leading states of a bigger filter; the others at 0, uncorrelated.
+            self.x.fill(0.0);
+            self.x.as_mut_slice()[..k].copy_from_slice(x);
+            self.cov.fill(0.0);
+            for (c, column) in cov.chunks_exact(k).enumerate() {
+                self.cov.view_mut((0, c), (k, 1)).copy_from_slice(column);
+            }
+        }
         self.memory.clone_from(memory);
         self.steps = steps;
     }

@@ -626,3 +626,109 @@ fn onset_profile_offsets_run_outward_from_the_estimate() {
         vec![0, -3, 3, -6, 6]
     );
 }
+
+#[test]
+fn stuck_observers_that_estimate_their_held_value_find_the_stuck_angle() {
+    // Held from a known onset 5 steps late, a plain stuck observer holds its last command there,
+    // which the lagging servo had not reached; one that estimates its held value starts `θ`
+    // there and must end close to the angle the joint froze at, be the nominal observer before
+    // its onset bit for bit, and give online what it gives in batch.
+    let late = ONSET + 5;
+    let plain = calibrated(base_config(
+        BankConfig::standard_modes(3),
+        vec![HoldValue::Command; 3],
+    ));
+    let mut estimating = plain.clone();
+    estimating.augmented.estimate_held_value = true;
+    estimating.trace = true;
+    let mut plain_bank = ObserverBank::new(ServoArm::new(true), &plain).unwrap();
+    let mut bank = ObserverBank::new(ServoArm::new(true), &estimating).unwrap();
+    let (mut plain_errors, mut errors) = (Vec::new(), Vec::new());
+    let (mut plain_correct, mut correct, mut faulty) = (0, 0, 0);
+    for t in fixture().test.iter().filter(|t| t.stuck.is_some()) {
+        let (j, angle) = (t.stuck.unwrap(), t.stuck_angle.unwrap());
+        let p = plain_bank
+            .diagnose_with_onset(&t.x0, &t.u, &t.z, late)
+            .unwrap();
+        let d = bank.diagnose_with_onset(&t.x0, &t.u, &t.z, late).unwrap();
+        let trace = d.trace.as_ref().unwrap();
+        let observer = j + 1;
+        assert_eq!(trace.state_dims[observer], 4);
+        assert_eq!(
+            trace.squared_norms[observer][..late],
+            trace.squared_norms[0][..late]
+        );
+        // No `θ` before the onset; at it, the held value the plain observer holds.
+        assert!(trace.state(observer, late - 1).unwrap()[3].is_nan());
+        assert_eq!(d.hold_values[observer], p.hold_values[observer]);
+        let theta = trace.state(observer, STEPS - 1).unwrap()[3];
+        plain_errors.push((p.hold_values[observer].unwrap() - angle).abs());
+        errors.push((theta - angle).abs());
+        faulty += 1;
+        plain_correct += usize::from(p.predicted == observer);
+        correct += usize::from(d.predicted == observer);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (plain_median, median_error) = (median(&mut plain_errors), median(&mut errors));
+    println!(
+        "held value from onset {late}: median error {plain_median:.4} rad held, \
+         {median_error:.4} rad estimated; stuck runs right {plain_correct}/{faulty} held, \
+         {correct}/{faulty} estimated"
+    );
+    assert!(
+        median_error < 0.5 * plain_median,
+        "{median_error} vs {plain_median}"
+    );
+    assert!(median_error < 0.02, "{median_error}");
+    assert!(correct >= plain_correct, "{correct} vs {plain_correct}");
+    // Online and with batched transitions, from the bank's own onset (the alarm), as in batch
+    // (untraced: a trace's `NaN`s before the onset compare unequal).
+    estimating.trace = false;
+    let mut bank = ObserverBank::new(ServoArm::new(true), &estimating).unwrap();
+    let mut online = OnlineBank::new(ServoArm::new(true), &estimating).unwrap();
+    let batched_arm = BatchedArm {
+        inner: ServoArm::new(true),
+        batches: 0,
+    };
+    let mut batched = ObserverBank::new(batched_arm, &estimating).unwrap();
+    let mut late_onsets = 0;
+    for t in fixture().test.iter().step_by(5) {
+        let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        assert_eq!(batched.diagnose(&t.x0, &t.u, &t.z).unwrap(), d);
+        late_onsets += usize::from(d.onset_estimate.is_some_and(|k| k > 0));
+        online.start(&t.x0).unwrap();
+        for (u, z) in t.u.iter().zip(&t.z) {
+            online.push(u, z).unwrap();
+        }
+        assert_eq!(online.finish().unwrap(), d);
+    }
+    assert!(
+        late_onsets > 5,
+        "{late_onsets} runs with an onset after step 0"
+    );
+    assert!(batched.model().batches > 0, "the bank never batched");
+    // Dated by their own motors' onset observers, with the likelihood-ratio detector: the
+    // trace shows each stuck observer its onset observer's CUSUM.
+    let mut dated = base_config(BankConfig::standard_modes(3), estimate_hold());
+    dated.augmented.estimate_held_value = true;
+    dated.onset = OnsetSource::PerObserverChangePoint;
+    dated.detection.statistic = DetectionStatistic::LikelihoodRatio;
+    calibrate_on_healthy(&dated)
+        .apply(&mut dated.detection)
+        .unwrap();
+    dated.trace = true;
+    let mut bank = ObserverBank::new(ServoArm::new(true), &dated).unwrap();
+    let (mut right, mut faulty) = (0, 0);
+    for t in fixture().test.iter().filter(|t| t.stuck.is_some()) {
+        let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        let cusums = &d.trace.as_ref().unwrap().likelihood_cusums;
+        assert!(cusums[0].is_empty() && cusums[1..].iter().all(|c| c.len() == STEPS));
+        right += usize::from(d.predicted == truth_index(&d.modes, t.stuck));
+        faulty += 1;
+    }
+    println!("dated by their own onset observers: {right}/{faulty} stuck runs right");
+    assert!(right as f64 >= 0.9 * faulty as f64, "{right}/{faulty}");
+}

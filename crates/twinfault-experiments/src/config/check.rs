@@ -221,6 +221,18 @@ impl ExperimentConfig {
             |o| o.uses_onset_observers(),
             "\"likelihood_change_point\", \"per_observer_change_point\" and/or \"stuck_angle_match\"",
         )?;
+        if let Some(o) = b.augmented_onset
+            && !o.uses_onset_observers()
+        {
+            return Err(bad(
+                "bank.augmented_onset",
+                format!(
+                    "{o:?}: expected \"likelihood_change_point\", \"per_observer_change_point\" \
+                     or \"stuck_angle_match\" (the augmented bank's detector needs the onset \
+                     observers)"
+                ),
+            ));
+        }
         grid(
             (path, "bank.trim_grid"),
             &b.trim_grid,

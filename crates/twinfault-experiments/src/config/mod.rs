@@ -186,6 +186,15 @@ pub struct BankSection {
     /// so it can compare their likelihoods with the nominal one's (default:
     /// `"likelihood_ratio"`; `"window_rmse"` is the nominal residual test of the standard bank).
     pub augmented_detection: twinfault_filter::DetectionStatistic,
+    /// Where the augmented bank's stuck observers start estimating the angle their motor is
+    /// stuck at: none, from the first step (from the joint's start estimate); or a change-point
+    /// source of `twinfault_filter::OnsetSource` (`"likelihood_change_point"`,
+    /// `"per_observer_change_point"`, `"stuck_angle_match"`): then each is the nominal observer
+    /// until that onset, dated by onset observers of the first kind (which also feed its
+    /// detector), and estimates the angle from there on, starting at that joint's estimate: a
+    /// motor that sticks mid-movement moved before (default: none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub augmented_onset: Option<twinfault_filter::OnsetSource>,
     /// Candidate clips `a` of the augmented bank's per-step likelihood ratios (see
     /// `twinfault_filter::DetectionConfig::llr_clip`), for `select_on_twin`. After the bank's
     /// noise, trim and rule are chosen, each clip gets its alarm level from the healthy
@@ -289,6 +298,7 @@ impl Default for BankSection {
             calibration: CalibrationConfig::default(),
             augmented: true,
             augmented_detection: twinfault_filter::DetectionStatistic::LikelihoodRatio,
+            augmented_onset: None,
             llr_clip_grid: vec![0.1],
             estimate_noise: true,
             q_scale: 1.0,

@@ -167,6 +167,14 @@ pub struct AugmentedConfig {
     /// fault's offset scores `+inf` (see [`OffsetGate`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub offset_gate: Option<OffsetGate>,
+    /// Whether the plain [`Mode::Stuck`] observers estimate their held value as well (default:
+    /// `false`): from its onset on such an observer carries `θ` as an extra state, started at
+    /// the value it would hold (its [`HoldValue`] at the onset) with `initial_variance` and
+    /// following `random_walk_variance`, as a stuck-augmented observer's `θ` does; before its
+    /// onset it is the nominal observer. A motor that sticks mid-movement is then modelled as
+    /// moving until the onset and stuck at an estimated angle after it.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub estimate_held_value: bool,
 }
 
 /// When a [`Mode::OffsetAugmented`] observer starts its offset `θ` afresh.
@@ -200,6 +208,7 @@ impl Default for AugmentedConfig {
             offset_initial_variance: 1e-2,
             offset_restart: OffsetRestart::Never,
             offset_gate: None,
+            estimate_held_value: false,
         }
     }
 }

@@ -4,11 +4,12 @@
 //! feeds the [`ResidualDetector`](crate::ResidualDetector): a detection gives the onset estimate
 //! `τ`, and every [`Mode::Stuck`] observer runs the trajectory with its input held from `τ` on
 //! (before `τ` it is bit-for-bit the nominal observer, so it starts from the nominal observer's
-//! kept estimate at `τ` instead of recomputing those steps). [`Mode::StuckAugmented`] observers
-//! estimate the stuck value as an extra state from the first step and need no onset. Each
-//! observer's residual RMSE is
-//! `sqrt(mean_k ‖z_k − h(x̂_{k|k-1})‖²)` over the whole trajectory (innovations, so that a wrong
-//! mode cannot hide behind the correction step); the [`DecisionRule`] turns them into a decision.
+//! kept estimate at `τ` instead of recomputing those steps; with
+//! [`AugmentedConfig::estimate_held_value`] it also estimates the held value from `τ` on).
+//! [`Mode::StuckAugmented`] observers estimate the stuck value as an extra state from the first
+//! step and need no onset. Each observer's residual RMSE is `sqrt(mean_k ‖z_k − h(x̂_{k|k-1})‖²)`
+//! over the whole trajectory (innovations, so that a wrong mode cannot hide behind the
+//! correction step); the [`DecisionRule`] turns them into a decision.
 //! The online variant is [`OnlineBank`](crate::OnlineBank); both share the engine (`engine/`)
 //! and reach the same decision on the same data.
 //!

@@ -30,6 +30,8 @@ pub struct Trajectory {
     pub z: Vec<[f64; 2]>,
     /// Stuck joint, `None` when healthy.
     pub stuck: Option<usize>,
+    /// The angle the stuck joint holds from the onset on.
+    pub stuck_angle: Option<f64>,
     /// Noise-free end-point distance between the healthy and the stuck arm 10 steps after the
     /// onset: how visible the fault is early on.
     pub early_signal: f64,
@@ -68,6 +70,7 @@ pub fn simulate(seed: u64, stuck: Option<usize>) -> Trajectory {
     let mut us = Vec::new();
     let mut zs = Vec::new();
     let mut early_signal = 0.0;
+    let mut stuck_angle = None;
     for k in 0..STEPS {
         let u = command(k);
         if k == ONSET
@@ -84,6 +87,7 @@ pub fn simulate(seed: u64, stuck: Option<usize>) -> Trajectory {
             frozen[j] = q[j];
             let (h, f) = (arm.end_point(&healthy), arm.end_point(&frozen));
             early_signal = (h[0] - f[0]).hypot(h[1] - f[1]);
+            stuck_angle = Some(q[j]);
         }
         for j in 0..3 {
             if stuck == Some(j) && k >= ONSET {
@@ -103,6 +107,7 @@ pub fn simulate(seed: u64, stuck: Option<usize>) -> Trajectory {
         u: us,
         z: zs,
         stuck,
+        stuck_angle,
         early_signal,
     }
 }

@@ -73,11 +73,20 @@ impl<M: DynamicsModel> Engine<M> {
         };
         o.sq.extend_from_slice(&nom.sq[..shared]);
         o.ll.extend_from_slice(&nom.ll[..shared]);
+        let n = nom.core.dims().0;
+        let dim = o.core.dims().0;
         if self.cfg.raw.trace {
             let p = self.cfg.dims.measurement;
-            let n = nom.core.dims().0;
             o.trace_z.extend_from_slice(&nom.trace_z[..shared * p]);
-            o.trace_x.extend_from_slice(&nom.trace_x[..shared * n]);
+            if dim == n {
+                o.trace_x.extend_from_slice(&nom.trace_x[..shared * n]);
+            } else {
+                // An estimated held value has no `θ` before the onset.
+                for row in nom.trace_x[..shared * n].chunks_exact(n) {
+                    o.trace_x.extend_from_slice(row);
+                    o.trace_x.extend(std::iter::repeat_n(f64::NAN, dim - n));
+                }
+            }
         }
         match diverged {
             Some(d) if d < shared => {
@@ -85,7 +94,6 @@ impl<M: DynamicsModel> Engine<M> {
                 o.failure = failure;
             }
             _ => {
-                let n = nom.core.dims().0;
                 let k = shared - 1;
                 let h = &self.history;
                 o.core.resume(
@@ -94,6 +102,11 @@ impl<M: DynamicsModel> Engine<M> {
                     &h.memory[k],
                     shared,
                 );
+                if dim > n {
+                    // `θ` (set to the held value at the onset) starts with its prior variance.
+                    let variance = self.cfg.raw.augmented.initial_variance;
+                    o.core.restart_component(n, 0.0, variance);
+                }
             }
         }
         o.trace_s = f64::NAN;

@@ -208,7 +208,9 @@ impl<M: DynamicsModel> Engine<M> {
         }
         let mut obs = Vec::with_capacity(all_modes.len());
         for &mode in &all_modes {
-            let (q, p0) = if mode.is_augmented() {
+            let estimates_hold =
+                raw.augmented.estimate_held_value && matches!(mode, Mode::Stuck { .. });
+            let (q, p0) = if mode.is_augmented() || estimates_hold {
                 let (walk, initial) = if mode.offset_input().is_some() {
                     (
                         raw.augmented.offset_random_walk_variance,
@@ -339,11 +341,17 @@ impl<M: DynamicsModel> Engine<M> {
 
     /// The plain stuck observers alone back to where [`reset`](Self::reset) left them.
     fn restart_stuck_observers(&mut self) -> Result<(), FilterError> {
+        let n = self.x0.len();
         for o in &mut self.obs {
             if !matches!(o.mode, Mode::Stuck { .. }) {
                 continue;
             }
-            o.restart(&self.x0, self.model.initial_memory())?;
+            let start = if o.core.dims().0 == n {
+                &self.x0[..]
+            } else {
+                &self.x0_aug[..]
+            };
+            o.restart(start, self.model.initial_memory())?;
         }
         self.slots.iter_mut().for_each(Slot::clear);
         Ok(())

@@ -10,8 +10,9 @@ use crate::modes::{Adapter, HoldValue, Mode};
 
 impl<M: DynamicsModel> Engine<M> {
     /// Observer `i`'s adapter at step `k`. Fixes the held value of a stuck observer at its onset
-    /// and the initial `θ` of a stuck-augmented one; calling it again for the same step (the
-    /// recording pass, then the step) gives the same adapter.
+    /// (and there its `θ`, when it estimates the held value) and the initial `θ` of a
+    /// stuck-augmented one; calling it again for the same step (the recording pass, then the
+    /// step) gives the same adapter.
     fn adapter(&mut self, i: usize, k: usize, u: &[f64], u_prev: &[f64]) -> Adapter {
         let o = &mut self.obs[i];
         match o.mode {
@@ -26,7 +27,24 @@ impl<M: DynamicsModel> Engine<M> {
                     },
                 };
                 o.hold = Some(value);
-                Adapter::Stuck { input, value }
+                let n = self.x0.len();
+                if o.core.dims().0 == n {
+                    Adapter::Stuck { input, value }
+                } else {
+                    // The held value is estimated: `θ` starts at it at the onset (its variance
+                    // was set when the observer started from the nominal one).
+                    debug_assert!(
+                        k >= o.onset,
+                        "an estimating stuck observer before its onset"
+                    );
+                    if k == o.onset {
+                        o.core.state_mut()[n] = value;
+                    }
+                    Adapter::Augmented {
+                        input,
+                        offset: false,
+                    }
+                }
             }
             Mode::StuckAugmented { input } => {
                 if k == 0 {

@@ -202,10 +202,19 @@ impl<M: DynamicsModel> Engine<M> {
             squared_norms: visible.iter().map(|o| o.sq.clone()).collect(),
             log_likelihoods: visible.iter().map(|o| o.ll.clone()).collect(),
             nominal_window_rmse: self.window_trace.clone(),
+            // A plain stuck observer shows its motor's onset observer's.
             likelihood_cusums: (0..self.visible)
-                .map(|i| match self.from_start.iter().position(|&j| j == i) {
-                    Some(c) => self.cusum_trace[c].clone(),
-                    None => Vec::new(),
+                .map(|i| {
+                    let dating = |j: usize| match self.obs[i].mode {
+                        Mode::Stuck { input } => {
+                            j >= self.visible && self.obs[j].mode == Mode::StuckAugmented { input }
+                        }
+                        _ => false,
+                    };
+                    match self.from_start.iter().position(|&j| j == i || dating(j)) {
+                        Some(c) => self.cusum_trace[c].clone(),
+                        None => Vec::new(),
+                    }
                 })
                 .collect(),
         });
