@@ -10,6 +10,10 @@ use twinfault_twin::TwinError;
 use super::{ConfigProvenance, Experiment, ExperimentConfig, parse_labels};
 use crate::error::ExperimentError;
 
+/// The onset sources that date by a change point of onset observers, as TOML spells them.
+const CHANGE_POINT_SOURCES: &str =
+    "\"likelihood_change_point\", \"per_observer_change_point\", \"stuck_angle_match\"";
+
 impl ExperimentConfig {
     /// Checks every value and builds the robot model; the first problem names its key.
     pub(super) fn check(self, path: &Path) -> Result<Experiment, ExperimentError> {
@@ -219,7 +223,7 @@ impl ExperimentConfig {
             (path, "bank.change_point_onset_grid"),
             &b.change_point_onset_grid,
             |o| o.uses_onset_observers(),
-            "\"likelihood_change_point\", \"per_observer_change_point\" and/or \"stuck_angle_match\"",
+            &format!("{CHANGE_POINT_SOURCES} (any of them)"),
         )?;
         if let Some(o) = b.augmented_onset
             && !o.uses_onset_observers()
@@ -227,9 +231,8 @@ impl ExperimentConfig {
             return Err(bad(
                 "bank.augmented_onset",
                 format!(
-                    "{o:?}: expected \"likelihood_change_point\", \"per_observer_change_point\" \
-                     or \"stuck_angle_match\" (the augmented bank's detector needs the onset \
-                     observers)"
+                    "{o:?}: expected one of {CHANGE_POINT_SOURCES} (the augmented bank's \
+                     detector needs the onset observers)"
                 ),
             ));
         }

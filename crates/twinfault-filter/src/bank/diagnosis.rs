@@ -31,9 +31,9 @@ pub struct Trace {
     /// The nominal observer's windowed RMSE at every step (`None` before the first full window).
     pub nominal_window_rmse: Vec<Option<f64>>,
     /// Per observer, its likelihood-ratio CUSUM against the nominal observer after every step
-    /// (see [`detect`](crate::detect)); for a plain stuck observer, that of its motor's onset
-    /// observer (when the onset comes from onset observers); empty for the others (the nominal
-    /// observer, plain stuck ones without an onset observer).
+    /// (see [`detect`](crate::detect)); for a plain stuck observer, that of its motor's
+    /// stuck-augmented observer (an onset observer or a reported one) when the bank has one;
+    /// empty for the others (the nominal observer, plain stuck ones without such an observer).
     #[serde(default)]
     pub likelihood_cusums: Vec<Vec<f64>>,
 }

@@ -305,15 +305,7 @@ impl<M: DynamicsModel> Engine<M> {
         let n = x0.len();
         self.x0.copy_from_slice(x0);
         self.x0_aug[..n].copy_from_slice(x0);
-        for o in &mut self.obs {
-            let start = if o.core.dims().0 == n {
-                &self.x0[..]
-            } else {
-                &self.x0_aug[..]
-            };
-            o.restart(start, self.model.initial_memory())?;
-        }
-        self.slots.iter_mut().for_each(Slot::clear);
+        self.restart_observers(|_| true)?;
         self.stuck_onset = None;
         self.refined = false;
         self.history.len = 0;
@@ -341,11 +333,14 @@ impl<M: DynamicsModel> Engine<M> {
 
     /// The plain stuck observers alone back to where [`reset`](Self::reset) left them.
     fn restart_stuck_observers(&mut self) -> Result<(), FilterError> {
+        self.restart_observers(|mode| matches!(mode, Mode::Stuck { .. }))
+    }
+
+    /// The observers whose mode `which` picks back at the trajectory's start (`x0`, extended
+    /// by `θ = 0` for those with an extra state), their batched transitions cleared.
+    fn restart_observers(&mut self, which: impl Fn(&Mode) -> bool) -> Result<(), FilterError> {
         let n = self.x0.len();
-        for o in &mut self.obs {
-            if !matches!(o.mode, Mode::Stuck { .. }) {
-                continue;
-            }
+        for o in self.obs.iter_mut().filter(|o| which(&o.mode)) {
             let start = if o.core.dims().0 == n {
                 &self.x0[..]
             } else {

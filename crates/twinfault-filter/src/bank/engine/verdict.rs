@@ -53,6 +53,14 @@ impl<M: DynamicsModel> Engine<M> {
         }
     }
 
+    /// The position in `from_start` of the observer that dates motor `input`'s plain stuck
+    /// observer: the stuck-augmented observer of that motor, an onset observer or a reported one.
+    fn onset_observer(&self, input: usize) -> Option<usize> {
+        self.from_start
+            .iter()
+            .position(|&j| self.obs[j].mode == Mode::StuckAugmented { input })
+    }
+
     /// The onset of plain stuck observer `i` after the last step under `source`: its own motor's
     /// onset observer's change point for [`OnsetSource::PerObserverChangePoint`], the step after
     /// the command that observer's stuck angle matches for [`OnsetSource::StuckAngleMatch`] (see
@@ -75,11 +83,7 @@ impl<M: DynamicsModel> Engine<M> {
         if known.is_some() || !own {
             return common;
         }
-        let Some(c) = self
-            .from_start
-            .iter()
-            .position(|&j| self.obs[j].mode == Mode::StuckAugmented { input })
-        else {
+        let Some(c) = self.onset_observer(input) else {
             return common;
         };
         let Some((change, _)) = self.detector.change_point_of(c) else {
@@ -205,16 +209,11 @@ impl<M: DynamicsModel> Engine<M> {
             // A plain stuck observer shows its motor's onset observer's.
             likelihood_cusums: (0..self.visible)
                 .map(|i| {
-                    let dating = |j: usize| match self.obs[i].mode {
-                        Mode::Stuck { input } => {
-                            j >= self.visible && self.obs[j].mode == Mode::StuckAugmented { input }
-                        }
-                        _ => false,
+                    let c = match self.obs[i].mode {
+                        Mode::Stuck { input } => self.onset_observer(input),
+                        _ => self.from_start.iter().position(|&j| j == i),
                     };
-                    match self.from_start.iter().position(|&j| j == i || dating(j)) {
-                        Some(c) => self.cusum_trace[c].clone(),
-                        None => Vec::new(),
-                    }
+                    c.map_or_else(Vec::new, |c| self.cusum_trace[c].clone())
                 })
                 .collect(),
         });
