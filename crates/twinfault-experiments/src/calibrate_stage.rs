@@ -306,10 +306,9 @@ pub(crate) fn calibrate_all(
     let (augmented, augmented_calibration) = if section.augmented {
         let mut aug = base.clone();
         if let Some(onset) = section.augmented_onset {
-            // Each stuck observer is the nominal one until the change point (dated by onset
-            // observers that estimate the stuck angle from the first step) and from there
-            // estimates the angle it holds, starting at that joint's estimate.
-            aug.modes = bank_modes(m, false, offsets);
+            // Each (plain, as in `base`) stuck observer is the nominal one until the change
+            // point (dated by onset observers that estimate the stuck angle from the first step)
+            // and from there estimates the angle it holds, starting at that joint's estimate.
             aug.hold_values = surrogate_hold_values(m, true);
             aug.onset = onset;
             aug.augmented.estimate_held_value = true;
