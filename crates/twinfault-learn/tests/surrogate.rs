@@ -6,6 +6,7 @@ mod common;
 use common::synthetic::{self, DIAGNOSED};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
+use twinfault_learn::surrogate::Trainer;
 use twinfault_learn::surrogate::data::{Normalization, commands, state_dim, states};
 use twinfault_learn::{
     Real, StepRequest, Surrogate, SurrogateConfig, surrogate_metrics, train_surrogate,
@@ -312,6 +313,78 @@ fn threads_split_the_batch_and_sum_its_gradient() {
         ..small_config()
     };
     assert!(bad.check().is_err());
+}
+
+#[test]
+fn the_hand_written_gradients_train_as_burn_does_and_save_like_it() {
+    // The kernel trainer against burn's autodiff, one and two threads, two layers: the same
+    // losses epoch by epoch up to rounding, deterministic, and a model that saves, loads and
+    // predicts like burn's up to that rounding; the trainer is saved with the model.
+    let data = synthetic::dataset(&[0], 10, 150, 4);
+    for (threads, layers) in [(1, 1), (2, 2)] {
+        let burn = SurrogateConfig {
+            batch_size: 4,
+            epochs: 3,
+            layers,
+            train_threads: threads,
+            ..small_config()
+        };
+        let kernel = SurrogateConfig {
+            trainer: Trainer::Kernel,
+            ..burn.clone()
+        };
+        let (sb, rb) = train_surrogate(&data, DIAGNOSED, &burn).unwrap();
+        let (sk, rk) = train_surrogate(&data, DIAGNOSED, &kernel).unwrap();
+        let (_, again) = train_surrogate(&data, DIAGNOSED, &kernel).unwrap();
+        let losses = |r: &twinfault_learn::surrogate::TrainReport| -> Vec<f64> {
+            r.history
+                .iter()
+                .flat_map(|e| {
+                    [
+                        e.train_one_step,
+                        e.train_rollout,
+                        e.val_one_step,
+                        e.val_rollout,
+                    ]
+                })
+                .collect()
+        };
+        assert_eq!(losses(&rk), losses(&again), "deterministic");
+        assert_ne!(losses(&rk), losses(&rb), "its own rounding");
+        for (k, b) in losses(&rk).iter().zip(losses(&rb)) {
+            assert!(
+                (k - b).abs() <= 1e-3 * b.abs(),
+                "{threads} threads, {layers} layers: {k} vs {b}"
+            );
+        }
+        assert_eq!(rk.best_epoch, rb.best_epoch);
+
+        let dir = tempfile::tempdir().unwrap();
+        sk.save(dir.path()).unwrap();
+        let loaded = Surrogate::load(dir.path()).unwrap();
+        assert_eq!(loaded.config().trainer, Trainer::Kernel);
+        let (a, b, c) = (
+            loaded.to_step::<f64>(),
+            sk.to_step::<f64>(),
+            sb.to_step::<f64>(),
+        );
+        let (mut ma, mut mb, mut mc) = (a.initial_memory(), b.initial_memory(), c.initial_memory());
+        let norm = sk.normalization();
+        let (x, u) = (norm.state.mean.clone(), norm.command.mean.clone());
+        let mut worst = 0.0f64;
+        let n = x.len();
+        let (mut ya, mut yb, mut yc) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for _ in 0..20 {
+            ma = a.step(&ma, &x, &u, &mut ya);
+            mb = b.step(&mb, &x, &u, &mut yb);
+            mc = c.step(&mc, &x, &u, &mut yc);
+            assert_eq!(ya, yb, "the loaded model is the trained one");
+            for ((p, q), sd) in ya.iter().zip(&yc).zip(&norm.state.sd) {
+                worst = worst.max((p - q).abs() / sd);
+            }
+        }
+        assert!(worst < 1e-3, "kernel against burn model: {worst} sd");
+    }
 }
 
 #[test]

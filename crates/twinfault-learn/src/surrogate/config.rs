@@ -15,6 +15,25 @@ pub enum OutputMode {
     Absolute,
 }
 
+/// What computes the training gradients.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Trainer {
+    /// burn's autodiff over the network's tensor graph.
+    #[default]
+    Burn,
+    /// The forward pass and back-propagation through time written out by hand (module
+    /// `backprop`), with the same Adam: the same loss and gradients up to rounding, without a
+    /// tensor graph. The rounding differs, so the trained model does too.
+    Kernel,
+}
+
+impl Trainer {
+    fn is_burn(&self) -> bool {
+        *self == Trainer::Burn
+    }
+}
+
 /// Architecture and training of the LSTM surrogate twin.
 ///
 /// Parsed from JSON or TOML (unknown fields are refused, missing ones take their defaults), then
@@ -64,6 +83,10 @@ pub struct SurrogateConfig {
     /// `--threads` changes it), because the rounding, and so the trained model, depends on it
     /// (default: `1`).
     pub train_threads: usize,
+    /// What computes the gradients (default: `burn`; not written out when it is, so configs
+    /// saved before the choice existed read and resolve as before).
+    #[serde(skip_serializing_if = "Trainer::is_burn")]
+    pub trainer: Trainer,
     /// Hide the progress bar (default: `false`).
     pub quiet: bool,
 }
@@ -86,6 +109,7 @@ impl Default for SurrogateConfig {
             seed: 0,
             max_train_seconds: 540.0,
             train_threads: 1,
+            trainer: Trainer::Burn,
             quiet: false,
         }
     }

@@ -9,10 +9,12 @@
 //! - [`config`]: the [`SurrogateConfig`].
 //! - [`data`]: the state layout, normalization, training windows.
 //! - [`model`]: the burn network, the trained [`Surrogate`], save/load.
-//! - [`training`]: [`train_surrogate`] and its report.
+//! - [`training`]: [`train_surrogate`] and its report; `backprop`: its hand-written gradients
+//!   (`trainer = "kernel"`).
 //! - [`inference`]: the plain-Rust [`SurrogateStep`] for the filters.
 //! - [`metrics`]: RMSE and timing figures.
 
+mod backprop;
 pub mod config;
 pub mod data;
 pub mod inference;
@@ -20,7 +22,7 @@ pub mod metrics;
 pub mod model;
 pub mod training;
 
-pub use config::{OutputMode, SurrogateConfig};
+pub use config::{OutputMode, SurrogateConfig, Trainer};
 pub use inference::{BatchScratch, LstmMemory, StepRequest, StepScratch, SurrogateStep};
 pub use metrics::{StepTiming, SurrogateMetrics, surrogate_metrics};
 pub use model::{BurnStepper, Surrogate};

@@ -31,7 +31,8 @@ use twinfault_data::Trajectory;
 
 use crate::backend::{inference_device, training_device};
 use crate::error::LearnError;
-use crate::surrogate::config::SurrogateConfig;
+use crate::surrogate::backprop::{KernelTrainer, Weights};
+use crate::surrogate::config::{SurrogateConfig, Trainer};
 use crate::surrogate::data::{
     Normalization, Prepared, WindowBatch, check_trajectories, pack, prepare, state_dim,
 };
@@ -154,6 +155,8 @@ pub fn train_surrogate(
         adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(config.grad_clip as f32)));
     }
     let mut optim = adam.init();
+    let mut kernel =
+        (config.trainer == Trainer::Kernel).then(|| KernelTrainer::new(&net, &norm, config));
 
     let bar = if config.quiet {
         ProgressBar::hidden()
@@ -168,7 +171,7 @@ pub fn train_surrogate(
 
     let start = Instant::now();
     let mut history = Vec::new();
-    let mut best: Option<(f64, usize, SurrogateNet)> = None;
+    let mut best: Option<(f64, usize, Kept)> = None;
     let mut since_best = 0;
     let mut stopped = StopReason::Epochs;
     for epoch in 1..=config.epochs {
@@ -179,6 +182,14 @@ pub fn train_surrogate(
         let (mut sum1, mut sum_r, mut weight) = (0.0, 0.0, 0.0);
         for group in order.chunks(config.batch_size) {
             let first = rng.random_range(1..=config.rollout_steps);
+            if let Some(k) = kernel.as_mut() {
+                let (s1, sr, w) =
+                    k.train_group(&train_prep, group, first, learning_rate, config, n, m);
+                sum1 += s1;
+                sum_r += sr;
+                weight += w;
+                continue;
+            }
             let steps = group_steps(&train_prep, group);
             if config.train_threads > 1 && group.len() > 1 {
                 let parts = shares(group, config.train_threads);
@@ -244,8 +255,17 @@ pub fn train_surrogate(
             }
         }
         let (train_one_step, train_rollout) = (sum1 / weight, sum_r / weight);
-        let valid = net.valid();
-        let (val_one_step, val_rollout) = evaluate(&valid, &out_valid, &val_prep, config, n, m);
+        let (valid, (val_one_step, val_rollout)) = match kernel.as_mut() {
+            Some(k) => (
+                Kept::Weights(k.weights.clone()),
+                k.evaluate(&val_prep, config, n, m),
+            ),
+            None => {
+                let valid = net.valid();
+                let losses = evaluate(&valid, &out_valid, &val_prep, config, n, m);
+                (Kept::Net(valid), losses)
+            }
+        };
         let val_loss = val_one_step + config.rollout_weight * val_rollout;
         let stats = EpochStats {
             epoch,
@@ -284,6 +304,10 @@ pub fn train_surrogate(
     }
     bar.finish_and_clear();
     let (best_val_loss, best_epoch, best_net) = best.expect("at least one epoch ran");
+    let best_net = match best_net {
+        Kept::Net(net) => net,
+        Kept::Weights(w) => w.to_net(&valid_device),
+    };
     let report = TrainReport {
         train_trajectories: train.len(),
         val_trajectories: val.len(),
@@ -305,6 +329,13 @@ pub fn train_surrogate(
     ))
 }
 
+/// The model of an epoch, kept while it is the best: burn's inference copy, or the kernel
+/// trainer's weights.
+enum Kept {
+    Net(SurrogateNet),
+    Weights(Weights),
+}
+
 /// The carried memory for a chunk starting at `k0` (none at a trajectory's start).
 fn memory_for(
     k0: usize,
@@ -314,13 +345,13 @@ fn memory_for(
 }
 
 /// The steps a group of trajectories runs together: its shortest one's.
-fn group_steps(prepared: &[Prepared], group: &[usize]) -> usize {
+pub(super) fn group_steps(prepared: &[Prepared], group: &[usize]) -> usize {
     group.iter().map(|&i| prepared[i].steps).min().unwrap_or(0)
 }
 
 /// `group` cut into at most `threads` contiguous shares, the first ones one larger when it does
 /// not divide evenly.
-fn shares(group: &[usize], threads: usize) -> Vec<&[usize]> {
+pub(super) fn shares(group: &[usize], threads: usize) -> Vec<&[usize]> {
     let k = threads.min(group.len()).max(1);
     let (base, extra) = (group.len() / k, group.len() % k);
     let mut out = Vec::with_capacity(k);
@@ -387,7 +418,7 @@ fn share_gradients(
 /// The chunks of a group of trajectories, run together for `steps` steps (at most the shortest
 /// one's): `(first step, length, batch)`, the first chunk `first` steps long, the others `len`
 /// (the last may be shorter).
-fn chunks<'a>(
+pub(super) fn chunks<'a>(
     prepared: &'a [Prepared],
     group: &'a [usize],
     steps: usize,
