@@ -15,6 +15,10 @@
 //!
 //! Total: `one_step + rollout_weight * rollout`, on training and validation alike. Early stopping
 //! keeps the model of the best validation loss.
+//!
+//! The gradients come from burn's autodiff, or with `trainer = "kernel"` from the hand-written
+//! forward and backward pass of `backprop` (the same data order, draws, chunks, validation and
+//! stopping; only the arithmetic's rounding differs).
 
 use std::time::Instant;
 
