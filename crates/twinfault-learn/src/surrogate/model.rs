@@ -18,6 +18,7 @@ use crate::error::LearnError;
 use crate::kernel::Real;
 use crate::lstm::{CellState, LstmCell, linear, to_vec_f32};
 use crate::saved;
+use crate::surrogate::backprop::{OutputConsts, Weights};
 use crate::surrogate::config::{OutputMode, SurrogateConfig};
 use crate::surrogate::data::{Normalization, WindowBatch, state_dim};
 use crate::surrogate::inference::{ExportedLayer, StepParts, SurrogateStep};
@@ -91,29 +92,18 @@ impl OutputTensors {
     /// moments: with `s = (x - mu) / sd`,
     /// `s_k = alpha s_{k-1} + (offset + (alpha - 1) mu) / sd + (scale / sd) y`.
     pub fn new(norm: &Normalization, mode: OutputMode, device: &Device) -> Self {
-        let (alpha, offset, scale) = norm.output_map(mode);
-        let (mu, sd) = (&norm.state.mean, &norm.state.sd);
-        let n = offset.len();
-        let m = norm.diagnosed;
-        let (cm, cs) = (&norm.command, &norm.tracking);
-        let row = |f: &dyn Fn(usize) -> f64| -> Tensor<2> {
-            let v: Vec<f32> = (0..m).map(|j| f(j) as f32).collect();
-            Tensor::from_data(TensorData::new(v, [1, m]), device)
+        let c = OutputConsts::new(norm, mode);
+        let row = |v: Vec<f32>| -> Tensor<2> {
+            let len = v.len();
+            Tensor::from_data(TensorData::new(v, [1, len]), device)
         };
-        let c0 = row(&|j| (cm.mean[j] - mu[3 + j] - cs.mean[j]) / cs.sd[j]);
-        let c1 = row(&|j| cm.sd[j] / cs.sd[j]);
-        let c2 = row(&|j| sd[3 + j] / cs.sd[j]);
-        let r: Vec<f32> = (0..n)
-            .map(|j| ((offset[j] + (alpha - 1.0) * mu[j]) / sd[j]) as f32)
-            .collect();
-        let g: Vec<f32> = (0..n).map(|j| (scale[j] / sd[j]) as f32).collect();
         Self {
-            c0,
-            c1,
-            c2,
-            alpha,
-            r: Tensor::from_data(TensorData::new(r, [1, n]), device),
-            g: Tensor::from_data(TensorData::new(g, [1, n]), device),
+            c0: row(c.c0),
+            c1: row(c.c1),
+            c2: row(c.c2),
+            alpha: norm.output_map(mode).0,
+            r: row(c.r),
+            g: row(c.g),
         }
     }
 
@@ -331,35 +321,18 @@ impl Surrogate {
     pub(crate) fn parts(&self) -> StepParts {
         let m = self.norm.diagnosed;
         let n = state_dim(m);
-        let f64s = |t: Tensor<2>| to_vec_f32(t).into_iter().map(f64::from).collect::<Vec<_>>();
-        let layers = self
-            .net
-            .cells
+        let w = Weights::from_net(&self.net);
+        let f64s = |v: &[f32]| v.iter().copied().map(f64::from).collect::<Vec<_>>();
+        let layers = w
+            .layers
             .iter()
-            .map(|cell| {
-                let w_ih = f64s(cell.input.weight.val());
-                let d_in = w_ih.len() / (4 * cell.hidden);
-                let bias = cell
-                    .input
-                    .bias
-                    .as_ref()
-                    .map(|b| to_vec_f32(b.val()).into_iter().map(f64::from).collect())
-                    .unwrap_or_else(|| vec![0.0; 4 * cell.hidden]);
-                ExportedLayer {
-                    d_in,
-                    w_ih,
-                    w_hh: f64s(cell.recurrent.weight.val()),
-                    bias,
-                }
+            .map(|l| ExportedLayer {
+                d_in: l.d_in,
+                w_ih: f64s(&l.w_ih),
+                w_hh: f64s(&l.w_hh),
+                bias: f64s(&l.bias),
             })
             .collect();
-        let head_b = self
-            .net
-            .head
-            .bias
-            .as_ref()
-            .map(|b| to_vec_f32(b.val()).into_iter().map(f64::from).collect())
-            .unwrap_or_else(|| vec![0.0; n]);
         let (alpha, offset, scale) = self.norm.output_map(self.config.output);
         let (feat_a, feat_c) = self.norm.feature_map();
         let typical: Vec<f64> = self
@@ -375,8 +348,8 @@ impl Surrogate {
             m,
             hidden: self.config.hidden_size,
             layers,
-            head_w: f64s(self.net.head.weight.val()),
-            head_b,
+            head_w: f64s(&w.head_w),
+            head_b: f64s(&w.head_b),
             feat_a,
             feat_c,
             typical,
