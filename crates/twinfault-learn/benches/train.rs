@@ -1,8 +1,9 @@
-//! Cost of training the surrogate: one epoch (training and validation) on the synthetic stand-in
+//! Cost of training the networks: one epoch (training and validation) on the synthetic stand-in
 //! for the twin, with burn's autodiff and with the hand-written gradients
-//! (`trainer = "kernel"`), the paper's architecture and chunking (hidden 64, chunks of 100,
-//! two training threads), measured in the same run. Ends with the ratio burn / kernel from a
-//! plain in-process timer (median of 5 rounds).
+//! (`trainer = "kernel"`), measured in the same run: the surrogate with the paper's architecture
+//! and chunking (hidden 64, chunks of 100, two training threads), the classifier with the
+//! group's (two LSTM(100) layers, dropout 0.1, batch 32, 100 steps). Ends with the ratios burn /
+//! kernel from a plain in-process timer (median of 5 rounds).
 //!
 //! `cargo bench -p twinfault-learn --bench train`
 
@@ -14,7 +15,7 @@ use std::time::{Duration, Instant};
 use criterion::Criterion;
 use twinfault_data::Trajectory;
 use twinfault_learn::surrogate::Trainer;
-use twinfault_learn::{SurrogateConfig, train_surrogate};
+use twinfault_learn::{ClassifierConfig, SurrogateConfig, train_classifier, train_surrogate};
 
 fn config(trainer: Trainer) -> SurrogateConfig {
     SurrogateConfig {
@@ -33,12 +34,24 @@ fn epoch(data: &[Trajectory], trainer: Trainer) {
     assert_eq!(report.epochs_run, 1);
 }
 
-/// Median seconds of one epoch over 5 rounds.
-fn median_seconds(data: &[Trajectory], trainer: Trainer) -> f64 {
+fn classifier_epoch(data: &[Trajectory], trainer: Trainer) {
+    let config = ClassifierConfig {
+        epochs: 1,
+        trainer,
+        quiet: true,
+        ..Default::default()
+    };
+    let (_, report) =
+        train_classifier(data, synthetic::DIAGNOSED, &config).expect("a valid config");
+    assert_eq!(report.epochs_run, 1);
+}
+
+/// Median seconds of `run` over 5 rounds.
+fn median_seconds(run: impl Fn()) -> f64 {
     let mut times: Vec<f64> = (0..5)
         .map(|_| {
             let start = Instant::now();
-            epoch(data, trainer);
+            run();
             start.elapsed().as_secs_f64()
         })
         .collect();
@@ -59,12 +72,25 @@ fn main() {
             b.iter(|| epoch(&data, trainer))
         });
     }
+    // 5 labels x 32 trajectories of 10 s: 130 train (five batches of 32 or fewer), 30 validate.
+    let labelled = synthetic::dataset(&[0, 1, 2, 3, 4], 32, 1000, 7);
+    for (name, trainer) in [("burn", Trainer::Burn), ("kernel", Trainer::Kernel)] {
+        c.bench_function(&format!("classifier epoch {name} h100"), |b| {
+            b.iter(|| classifier_epoch(&labelled, trainer))
+        });
+    }
     c.final_summary();
 
-    let burn = median_seconds(&data, Trainer::Burn);
-    let kernel = median_seconds(&data, Trainer::Kernel);
+    let burn = median_seconds(|| epoch(&data, Trainer::Burn));
+    let kernel = median_seconds(|| epoch(&data, Trainer::Kernel));
     println!(
-        "one epoch: burn {burn:.3} s, kernel {kernel:.3} s: burn / kernel = {:.1}x",
+        "surrogate, one epoch: burn {burn:.3} s, kernel {kernel:.3} s: burn / kernel = {:.1}x",
+        burn / kernel
+    );
+    let burn = median_seconds(|| classifier_epoch(&labelled, Trainer::Burn));
+    let kernel = median_seconds(|| classifier_epoch(&labelled, Trainer::Kernel));
+    println!(
+        "classifier, one epoch: burn {burn:.3} s, kernel {kernel:.3} s: burn / kernel = {:.1}x",
         burn / kernel
     );
 }

@@ -59,6 +59,7 @@
 #![warn(missing_docs)]
 
 pub mod backend;
+mod backprop;
 pub mod classifier;
 mod error;
 mod kernel;

@@ -85,3 +85,63 @@ fn one_label_is_a_data_error() {
     let err = train_classifier(&train, DIAGNOSED, &small_config()).unwrap_err();
     assert!(err.to_string().contains("distinct labels"), "{err}");
 }
+
+#[test]
+fn the_hand_written_gradients_train_as_burn_does_and_save_like_it() {
+    // The kernel trainer against burn's autodiff, both poolings, with dropout: the same
+    // losses and accuracies epoch by epoch up to rounding (the same split, batches and masks),
+    // deterministic, and a model that saves, loads and predicts like burn's up to that
+    // rounding; the trainer is saved with the model.
+    use twinfault_learn::classifier::{ClassifierReport, Pooling};
+    use twinfault_learn::surrogate::Trainer;
+    let train = synthetic::dataset(&LABELS, 8, 400, 11);
+    for pooling in [Pooling::Last, Pooling::Mean] {
+        let burn = ClassifierConfig {
+            epochs: 3,
+            dropout: 0.2,
+            pooling,
+            patience: 10,
+            ..small_config()
+        };
+        let kernel = ClassifierConfig {
+            trainer: Trainer::Kernel,
+            ..burn.clone()
+        };
+        let (cb, rb) = train_classifier(&train, DIAGNOSED, &burn).unwrap();
+        let (ck, rk) = train_classifier(&train, DIAGNOSED, &kernel).unwrap();
+        let (_, again) = train_classifier(&train, DIAGNOSED, &kernel).unwrap();
+        let figures = |r: &ClassifierReport| -> Vec<f64> {
+            r.history
+                .iter()
+                .flat_map(|e| [e.train_loss, e.train_accuracy, e.val_loss, e.val_accuracy])
+                .collect()
+        };
+        assert_eq!(figures(&rk), figures(&again), "deterministic");
+        assert_ne!(figures(&rk), figures(&rb), "its own rounding");
+        for (k, b) in figures(&rk).iter().zip(figures(&rb)) {
+            assert!(
+                (k - b).abs() <= 1e-4 * b.abs().max(1.0),
+                "{pooling:?}: {k} vs {b}"
+            );
+        }
+        assert_eq!(rk.best_epoch, rb.best_epoch);
+        assert_eq!(rk.val_ids, rb.val_ids, "the same split");
+
+        let dir = tempfile::tempdir().unwrap();
+        ck.save(dir.path()).unwrap();
+        let loaded = Classifier::load(dir.path()).unwrap();
+        assert_eq!(loaded.config().trainer, Trainer::Kernel);
+        let (pl, pk, pb) = (
+            loaded.predict(&train).unwrap(),
+            ck.predict(&train).unwrap(),
+            cb.predict(&train).unwrap(),
+        );
+        assert_eq!(pl, pk, "the loaded model is the trained one");
+        let worst = pk
+            .iter()
+            .zip(&pb)
+            .flat_map(|((_, p), (_, q))| p.iter().zip(q).map(|(a, b)| (a - b).abs()))
+            .fold(0.0f64, f64::max);
+        assert!(worst < 1e-3, "{pooling:?}: probabilities differ by {worst}");
+    }
+}

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::LearnError;
+use crate::surrogate::config::Trainer;
 
 /// How the sequence of hidden states becomes the input of the classification head.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -49,6 +50,10 @@ pub struct ClassifierConfig {
     /// Wall-clock guard: training stops after the first epoch that ends past this many seconds,
     /// keeping the best model so far (default: `570.0`).
     pub max_train_seconds: f64,
+    /// What computes the gradients (default: `burn`; not written out when it is, so configs
+    /// saved before the choice existed read and resolve as before).
+    #[serde(skip_serializing_if = "Trainer::is_burn")]
+    pub trainer: Trainer,
     /// Hide the progress bar (default: `false`).
     pub quiet: bool,
 }
@@ -68,6 +73,7 @@ impl Default for ClassifierConfig {
             validation_fraction: 0.2,
             seed: 0,
             max_train_seconds: 570.0,
+            trainer: Trainer::Burn,
             quiet: false,
         }
     }

@@ -5,9 +5,11 @@
 //! - [`config`]: [`ClassifierConfig`] (the group's published configuration as the default).
 //! - [`data`]: features and standardization.
 //! - [`model`]: the burn network, the trained [`Classifier`], save/load.
-//! - [`training`]: [`train_classifier`] and its report.
+//! - [`training`]: [`train_classifier`] and its report; `backprop`: its hand-written gradients
+//!   (`trainer = "kernel"`).
 //! - [`inference`]: [`Classifier::predict`], timing, accuracy.
 
+mod backprop;
 pub mod config;
 pub mod data;
 pub mod inference;

@@ -35,18 +35,23 @@ pub(crate) struct Masks<'a> {
 impl Masks<'_> {
     fn apply(&mut self, x: Tensor<2>) -> Tensor<2> {
         let [b, h] = x.dims();
-        let keep = 1.0 - self.prob;
-        let mask: Vec<f32> = (0..b * h)
-            .map(|_| {
-                if self.rng.random::<f64>() < keep {
-                    (1.0 / keep) as f32
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let mut mask = vec![0.0f32; b * h];
+        draw_mask(self.rng, self.prob, &mut mask);
         let device = x.device();
         x * Tensor::from_data(TensorData::new(mask, [b, h]), &device)
+    }
+}
+
+/// Fills `mask` with dropout multipliers drawn from `rng` in order: `1 / (1 - prob)` with
+/// probability `1 - prob`, else 0.
+pub(crate) fn draw_mask(rng: &mut Xoshiro256PlusPlus, prob: f64, mask: &mut [f32]) {
+    let keep = 1.0 - prob;
+    for v in mask {
+        *v = if rng.random::<f64>() < keep {
+            (1.0 / keep) as f32
+        } else {
+            0.0
+        };
     }
 }
 

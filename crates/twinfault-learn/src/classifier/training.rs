@@ -16,10 +16,13 @@ use serde::{Deserialize, Serialize};
 use twinfault_data::Trajectory;
 
 use crate::backend::{inference_device, training_device};
+use crate::backprop::Weights;
+use crate::classifier::backprop::{Dropout, KernelTrainer};
 use crate::classifier::config::ClassifierConfig;
 use crate::classifier::data::{Standardization, check_trajectories, feature_dim, pack};
 use crate::classifier::model::{Classifier, ClassifierNet, Masks};
 use crate::error::LearnError;
+use crate::surrogate::config::Trainer;
 
 /// Losses and accuracies of one epoch.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -137,6 +140,7 @@ pub fn train_classifier(
         &device,
     );
     let mut optim = AdamConfig::new().init();
+    let mut kernel = (config.trainer == Trainer::Kernel).then(|| KernelTrainer::new(&net));
     let loss_fn = CrossEntropyLossConfig::new().init(&device);
     let val_loss_fn = CrossEntropyLossConfig::new().init(&valid_device);
 
@@ -152,7 +156,7 @@ pub fn train_classifier(
     };
     let start = Instant::now();
     let mut history = Vec::new();
-    let mut best: Option<(f64, f64, usize, ClassifierNet)> = None;
+    let mut best: Option<(f64, f64, usize, Kept)> = None;
     let mut since_best = 0;
     let mut stopped_early = false;
     let mut order: Vec<usize> = (0..train.len()).collect();
@@ -162,24 +166,50 @@ pub fn train_classifier(
         for chunk in order.chunks(config.batch_size) {
             let seqs: Vec<&Vec<f32>> = chunk.iter().map(|&i| &train_x[i]).collect();
             let (data, steps) = pack(&seqs, f);
-            let x = Tensor::from_data(TensorData::new(data, [chunk.len(), steps, f]), &device);
             let labels: Vec<i64> = chunk.iter().map(|&i| train_y[i]).collect();
-            let y: Tensor<1, Int> =
-                Tensor::from_data(TensorData::new(labels.clone(), [chunk.len()]), &device);
             let masks = Masks {
                 rng: &mut rng,
                 prob: config.dropout,
             };
+            seen += chunk.len();
+            if let Some(k) = kernel.as_mut() {
+                let dropout = Dropout {
+                    rng: masks.rng,
+                    prob: masks.prob,
+                };
+                let (sum, right) = k.step(
+                    &data,
+                    steps,
+                    &labels,
+                    config.pooling,
+                    dropout,
+                    config.learning_rate,
+                );
+                loss_sum += sum;
+                hits += right;
+                continue;
+            }
+            let x = Tensor::from_data(TensorData::new(data, [chunk.len(), steps, f]), &device);
+            let y: Tensor<1, Int> =
+                Tensor::from_data(TensorData::new(labels.clone(), [chunk.len()]), &device);
             let logits = net.forward(x, config.pooling, Some(masks));
             hits += count_hits(logits.clone(), &labels);
             let loss = loss_fn.forward(logits, y);
             loss_sum += f64::from(loss.clone().into_scalar::<f32>()) * chunk.len() as f64;
-            seen += chunk.len();
             let grads = GradientsParams::from_grads(loss.backward(), &net);
             net = optim.step(config.learning_rate, net, grads);
         }
-        let valid = net.valid();
-        let (val_loss, val_accuracy) = evaluate(&valid, &val_x, &val_y, f, config, &val_loss_fn);
+        let (val_loss, val_accuracy, kept) = match kernel.as_mut() {
+            Some(k) => {
+                let (loss, acc) = evaluate_kernel(k, &val_x, &val_y, f, config);
+                (loss, acc, Kept::Weights(k.weights.clone()))
+            }
+            None => {
+                let valid = net.valid();
+                let (loss, acc) = evaluate(&valid, &val_x, &val_y, f, config, &val_loss_fn);
+                (loss, acc, Kept::Net(valid))
+            }
+        };
         let stats_e = ClassifierEpoch {
             epoch,
             train_loss: loss_sum / seen as f64,
@@ -197,7 +227,7 @@ pub fn train_classifier(
         bar.set_message(line);
         bar.inc(1);
         if best.as_ref().is_none_or(|b| val_loss < b.0) {
-            best = Some((val_loss, val_accuracy, epoch, valid));
+            best = Some((val_loss, val_accuracy, epoch, kept));
             since_best = 0;
         } else {
             since_best += 1;
@@ -208,8 +238,12 @@ pub fn train_classifier(
         }
     }
     bar.finish_and_clear();
-    let (best_val_loss, best_val_accuracy, best_epoch, best_net) =
+    let (best_val_loss, best_val_accuracy, best_epoch, kept) =
         best.expect("at least one epoch ran");
+    let best_net = match kept {
+        Kept::Net(net) => net,
+        Kept::Weights(w) => w.to_net(&valid_device),
+    };
     let report = ClassifierReport {
         classes,
         train_trajectories: train.len(),
@@ -233,6 +267,35 @@ pub fn train_classifier(
         },
         report,
     ))
+}
+
+/// The model of the best validation loss so far.
+enum Kept {
+    /// burn's network, on the inference device.
+    Net(ClassifierNet),
+    /// The kernel trainer's weights.
+    Weights(Weights),
+}
+
+/// [`evaluate`] with the kernel trainer's forward pass.
+fn evaluate_kernel(
+    k: &mut KernelTrainer,
+    xs: &[Vec<f32>],
+    ys: &[i64],
+    f: usize,
+    config: &ClassifierConfig,
+) -> (f64, f64) {
+    let (mut loss_sum, mut hits) = (0.0, 0usize);
+    let idx: Vec<usize> = (0..xs.len()).collect();
+    for chunk in idx.chunks(128) {
+        let seqs: Vec<&Vec<f32>> = chunk.iter().map(|&i| &xs[i]).collect();
+        let (data, steps) = pack(&seqs, f);
+        let labels: Vec<i64> = chunk.iter().map(|&i| ys[i]).collect();
+        let (sum, right) = k.evaluate(&data, steps, &labels, config.pooling);
+        loss_sum += sum;
+        hits += right;
+    }
+    (loss_sum / xs.len() as f64, hits as f64 / xs.len() as f64)
 }
 
 fn count_hits(logits: Tensor<2>, labels: &[i64]) -> usize {

@@ -15,21 +15,21 @@ pub enum OutputMode {
     Absolute,
 }
 
-/// What computes the training gradients.
+/// What computes the training gradients (of the surrogate and of the classifier).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Trainer {
     /// burn's autodiff over the network's tensor graph.
     #[default]
     Burn,
-    /// The forward pass and back-propagation through time written out by hand (module
-    /// `backprop`), with the same Adam: the same loss and gradients up to rounding, without a
+    /// The forward pass and back-propagation through time written out by hand (the networks'
+    /// `backprop` modules), with the same Adam: the same loss and gradients up to rounding, without a
     /// tensor graph. The rounding differs, so the trained model does too.
     Kernel,
 }
 
 impl Trainer {
-    fn is_burn(&self) -> bool {
+    pub(crate) fn is_burn(&self) -> bool {
         *self == Trainer::Burn
     }
 }

@@ -5,40 +5,24 @@
 //! then Adam with `beta = (0.9, 0.999)`, `epsilon = 1e-5`).
 //!
 //! The same loss and the same gradients as burn's autodiff, up to rounding (tested against it),
-//! without a tensor graph: the matrix products are nalgebra's `gemm` (matrixmultiply's SIMD
-//! kernels), the weight gradients one product per chunk over all its steps, the gates the
-//! filter-side step's polynomial `exp`.
+//! without a tensor graph: the layers' steps are [`crate::backprop`]'s, the weight gradients one
+//! product per chunk over all its steps.
 //!
-//! Layouts are row-major as burn stores the weights: `w_ih: [d_in, 4H]`, `w_hh: [H, 4H]`,
-//! `head_w: [H, n]`; a chunk's rows are the batch's `b` teacher-forced rows, then its `b` free-run
-//! rows.
+//! A chunk's rows are the batch's `b` teacher-forced rows, then its `b` free-run rows; `head_w`
+//! is `[H, n]`.
 
-mod adam;
-mod products;
+mod consts;
 mod trainer;
-mod weights;
 
-pub(crate) use adam::Adam;
+pub(crate) use crate::backprop::{Adam, Weights};
+pub(crate) use consts::OutputConsts;
 pub(crate) use trainer::KernelTrainer;
-pub(crate) use weights::{OutputConsts, Weights};
 
-use crate::kernel::{sigmoid_in_place, tanh_in_place};
+use crate::backprop::{LayerTape, gemm, gemm_beta};
 use crate::surrogate::data::WindowBatch;
-use products::{gemm, gemm_beta};
+use crate::surrogate::model::SurrogateNet;
 
-/// One layer's record of a chunk, every buffer time-major (`[steps, rows, ..]`).
-#[derive(Debug, Clone, Default)]
-struct LayerTape {
-    /// `h` before step 0, then after every step: `[steps + 1, rows, H]`.
-    h: Vec<f32>,
-    /// `c` likewise.
-    c: Vec<f32>,
-    /// Gate activations `[i, f, g, o]`: `[steps, rows, 4H]`; in the backward pass, the
-    /// pre-activation gradients.
-    gates: Vec<f32>,
-    /// `tanh(c)` after every step: `[steps, rows, H]`.
-    tanh_c: Vec<f32>,
-}
+crate::backprop::layers_and_head!(SurrogateNet);
 
 /// A chunk's forward record, kept for its backward pass; reused from chunk to chunk.
 #[derive(Debug, Clone, Default)]
@@ -78,7 +62,6 @@ pub(crate) fn forward(
     let m = out.c0.len();
     let d = n + 2 * m;
     let rows = 2 * b;
-    let h4 = 4 * hsz;
     tape.rows = rows;
     tape.steps = steps;
     tape.input.resize(steps * rows * d, 0.0);
@@ -86,10 +69,7 @@ pub(crate) fn forward(
     tape.s_free.resize(steps * b * n, 0.0);
     tape.layers.resize(w.layers.len(), LayerTape::default());
     for (l, lt) in tape.layers.iter_mut().enumerate() {
-        lt.h.resize((steps + 1) * rows * hsz, 0.0);
-        lt.c.resize((steps + 1) * rows * hsz, 0.0);
-        lt.gates.resize(steps * rows * h4, 0.0);
-        lt.tanh_c.resize(steps * rows * hsz, 0.0);
+        lt.resize(steps, rows, hsz);
         let (h0, c0) = (&mut lt.h[..rows * hsz], &mut lt.c[..rows * hsz]);
         match memory {
             None => {
@@ -134,40 +114,13 @@ pub(crate) fn forward(
             }
         }
         for l in 0..w.layers.len() {
-            let lw = &w.layers[l];
             let (below, here) = tape.layers.split_at_mut(l);
-            let lt = &mut here[0];
             let x: &[f32] = if l == 0 {
                 &tape.input[k * rows * d..(k + 1) * rows * d]
             } else {
                 &below[l - 1].h[(k + 1) * rows * hsz..(k + 2) * rows * hsz]
             };
-            let z = &mut lt.gates[k * rows * h4..(k + 1) * rows * h4];
-            for row in z.chunks_exact_mut(h4) {
-                row.copy_from_slice(&lw.bias);
-            }
-            gemm(z, x, false, &lw.w_ih, false, rows, lw.d_in, h4);
-            let (hs, h_next) = lt.h.split_at_mut((k + 1) * rows * hsz);
-            let h_prev = &hs[k * rows * hsz..];
-            gemm(z, h_prev, false, &lw.w_hh, false, rows, hsz, h4);
-            let (cs, c_next) = lt.c.split_at_mut((k + 1) * rows * hsz);
-            let c_prev = &cs[k * rows * hsz..];
-            let tc = &mut lt.tanh_c[k * rows * hsz..(k + 1) * rows * hsz];
-            for r in 0..rows {
-                let zr = &mut z[r * h4..(r + 1) * h4];
-                sigmoid_in_place(&mut zr[..2 * hsz]);
-                tanh_in_place(&mut zr[2 * hsz..3 * hsz]);
-                sigmoid_in_place(&mut zr[3 * hsz..]);
-                for j in 0..hsz {
-                    let c = zr[hsz + j] * c_prev[r * hsz + j] + zr[j] * zr[2 * hsz + j];
-                    c_next[r * hsz + j] = c;
-                    tc[r * hsz + j] = c;
-                }
-                tanh_in_place(&mut tc[r * hsz..(r + 1) * hsz]);
-                for j in 0..hsz {
-                    h_next[r * hsz + j] = zr[3 * hsz + j] * tc[r * hsz + j];
-                }
-            }
+            here[0].forward_step(&w.layers[l], x, k, rows);
         }
         let top = &tape.layers[w.layers.len() - 1].h[(k + 1) * rows * hsz..(k + 2) * rows * hsz];
         let y = &mut tape.y[k * rows * n..(k + 1) * rows * n];
@@ -264,25 +217,7 @@ pub(crate) fn backward(
         for l in (0..nl).rev() {
             let lw = &w.layers[l];
             let lt = &mut tape.layers[l];
-            let c_prev = &lt.c[k * rows * hsz..(k + 1) * rows * hsz];
-            let tc = &lt.tanh_c[k * rows * hsz..(k + 1) * rows * hsz];
-            let z = &mut lt.gates[k * rows * h4..(k + 1) * rows * h4];
-            let dcl = &mut dc[l];
-            for r in 0..rows {
-                let zr = &mut z[r * h4..(r + 1) * h4];
-                for j in 0..hsz {
-                    let at = r * hsz + j;
-                    let (i, f, g, o) = (zr[j], zr[hsz + j], zr[2 * hsz + j], zr[3 * hsz + j]);
-                    let t = tc[at];
-                    let dht = dh[at];
-                    let dct = dcl[at] + dht * o * (1.0 - t * t);
-                    zr[j] = dct * g * i * (1.0 - i);
-                    zr[hsz + j] = dct * c_prev[at] * f * (1.0 - f);
-                    zr[2 * hsz + j] = dct * i * (1.0 - g * g);
-                    zr[3 * hsz + j] = dht * t * o * (1.0 - o);
-                    dcl[at] = dct * f;
-                }
-            }
+            lt.backward_gates(&dh, &mut dc[l], k, rows, hsz);
             let z = &lt.gates[k * rows * h4..(k + 1) * rows * h4];
             gemm_beta(&mut dh_rec[l], z, false, &lw.w_hh, true, rows, h4, hsz, 0.0);
             if l > 0 {
@@ -306,22 +241,15 @@ pub(crate) fn backward(
         }
     }
     // Weight gradients: one product over every step of the chunk.
-    let total = steps * rows;
     for l in 0..nl {
-        let lt = &tape.layers[l];
-        let g = &mut grads.layers[l];
         let x: &[f32] = if l == 0 {
             &tape.input
         } else {
             &tape.layers[l - 1].h[rows * hsz..]
         };
-        let d_in = w.layers[l].d_in;
-        gemm(&mut g.w_ih, x, true, &lt.gates, false, d_in, total, h4);
-        gemm(&mut g.w_hh, &lt.h, true, &lt.gates, false, hsz, total, h4);
-        for row in lt.gates.chunks_exact(h4) {
-            g.bias.iter_mut().zip(row).for_each(|(a, v)| *a += v);
-        }
+        tape.layers[l].weight_grads(x, steps, rows, &mut grads.layers[l]);
     }
+    let total = steps * rows;
     let top = &tape.layers[nl - 1].h[rows * hsz..];
     gemm(&mut grads.head_w, top, true, &tape.y, false, hsz, total, n);
     for row in tape.y.chunks_exact(n) {
@@ -344,24 +272,11 @@ mod tests {
     use super::synthetic;
     use super::*;
     use crate::backend::training_device;
-    use burn::module::Param;
-    use burn::tensor::Tensor;
-
+    use crate::backprop::testing::{assert_close, burn_grads, relative};
     use crate::lstm::to_vec_f32;
     use crate::surrogate::config::OutputMode;
     use crate::surrogate::data::{Normalization, Prepared, pack, prepare, state_dim};
     use crate::surrogate::model::{OutputTensors, SurrogateNet, chunk_loss};
-
-    /// The largest difference between `got` and `want`, relative to `want`'s largest magnitude.
-    fn relative(got: &[f32], want: &[f32]) -> f64 {
-        assert_eq!(got.len(), want.len());
-        let scale = want.iter().fold(0.0f32, |a, v| a.max(v.abs())).max(1e-12);
-        let diff = got
-            .iter()
-            .zip(want)
-            .fold(0.0f32, |a, (g, w)| a.max((g - w).abs()));
-        f64::from(diff / scale)
-    }
 
     /// Two chunks of three trajectories through a two-layer net, the second from the first's
     /// carried memory: the losses, the carried memory and every weight's gradient as burn's
@@ -407,7 +322,7 @@ mod tests {
         );
 
         let total = burn_loss.one_step + burn_loss.rollout.mul_scalar(rollout_weight);
-        let burn_grads = GradientsParams::from_grads(total.backward(), &net);
+        let burn_grads_b = GradientsParams::from_grads(total.backward(), &net);
         let mut grads = weights.zeros_like();
         backward(
             &weights,
@@ -418,16 +333,7 @@ mod tests {
             1.0,
             &mut grads,
         );
-        let grad2 = |p: &Param<Tensor<2>>| to_vec_f32(burn_grads.get::<2>(p.id).unwrap());
-        let grad1 = |p: &Param<Tensor<1>>| to_vec_f32(burn_grads.get::<1>(p.id).unwrap());
-        let mut want = weights.zeros_like();
-        for (l, cell) in net.cells.iter().enumerate() {
-            want.layers[l].w_ih = grad2(&cell.input.weight);
-            want.layers[l].bias = grad1(cell.input.bias.as_ref().unwrap());
-            want.layers[l].w_hh = grad2(&cell.recurrent.weight);
-        }
-        want.head_w = grad2(&net.head.weight);
-        want.head_b = grad1(net.head.bias.as_ref().unwrap());
+        let want = burn_grads(&net, &burn_grads_b);
         for (i, (g, w)) in grads.tensors().into_iter().zip(want.tensors()).enumerate() {
             let r = relative(g, w);
             assert!(r < 1e-4, "tensor {i}: relative difference {r}");
@@ -445,26 +351,11 @@ mod tests {
             let (loss, _) = chunk_loss(&burn_net, &tensors, &first, None, n, m, &device);
             let total = loss.one_step + loss.rollout.mul_scalar(rollout_weight);
             let g = GradientsParams::from_grads(total.backward(), &burn_net);
-            let mut plain = ours.zeros_like();
-            for (l, cell) in burn_net.cells.iter().enumerate() {
-                plain.layers[l].w_ih = to_vec_f32(g.get::<2>(cell.input.weight.id).unwrap());
-                let bias = cell.input.bias.as_ref().unwrap();
-                plain.layers[l].bias = to_vec_f32(g.get::<1>(bias.id).unwrap());
-                plain.layers[l].w_hh = to_vec_f32(g.get::<2>(cell.recurrent.weight.id).unwrap());
-            }
-            plain.head_w = to_vec_f32(g.get::<2>(burn_net.head.weight.id).unwrap());
-            let bias = burn_net.head.bias.as_ref().unwrap();
-            plain.head_b = to_vec_f32(g.get::<1>(bias.id).unwrap());
+            let mut plain = burn_grads(&burn_net, &g);
             burn_net = optim.step(0.01, burn_net, g);
             adam.step(0.01, &mut ours, &mut plain);
             let after = Weights::from_net(&burn_net);
-            for (i, (a, b)) in ours.tensors().into_iter().zip(after.tensors()).enumerate() {
-                let diff = a
-                    .iter()
-                    .zip(b)
-                    .fold(0.0f32, |d, (x, y)| d.max((x - y).abs()));
-                assert!(diff < 1e-6, "step {step}, tensor {i}: {diff}");
-            }
+            assert_close(&ours, &after, 1e-6, &format!("step {step}"));
             ours = after;
         }
     }

@@ -1,13 +1,11 @@
-//! The network's weights (and gradients) as plain buffers, and the output map's constants.
+//! An LSTM network's weights (and gradients) as plain buffers: the layers and the linear head
+//! the surrogate and the classifier share.
 
 use burn::module::Param;
 use burn::nn::Linear;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::lstm::{LstmCell, to_vec_f32};
-use crate::surrogate::config::OutputMode;
-use crate::surrogate::data::Normalization;
-use crate::surrogate::model::SurrogateNet;
 
 /// One layer's weights (or their gradients).
 #[derive(Debug, Clone, PartialEq)]
@@ -31,7 +29,32 @@ fn bias_of(linear: &Linear, width: usize) -> Vec<f32> {
         .unwrap_or_else(|| vec![0.0; width])
 }
 
-/// The surrogate network's weights as plain buffers (or their gradients, same shapes).
+/// A burn network of stacked LSTM layers and a linear head: the surrogate's and the
+/// classifier's.
+pub(crate) trait LayersAndHead {
+    /// The layers, input first, and the head.
+    fn parts(&self) -> (&[LstmCell], &Linear);
+    /// The network of these layers and head.
+    fn from_parts(cells: Vec<LstmCell>, head: Linear) -> Self;
+}
+
+/// [`LayersAndHead`] for a network struct whose fields are `cells` and `head`.
+macro_rules! layers_and_head {
+    ($net:ty) => {
+        impl $crate::backprop::LayersAndHead for $net {
+            fn parts(&self) -> (&[$crate::lstm::LstmCell], &burn::nn::Linear) {
+                (&self.cells, &self.head)
+            }
+
+            fn from_parts(cells: Vec<$crate::lstm::LstmCell>, head: burn::nn::Linear) -> Self {
+                Self { cells, head }
+            }
+        }
+    };
+}
+pub(crate) use layers_and_head;
+
+/// A network's weights as plain buffers (or their gradients, same shapes).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Weights {
     /// Hidden size `H`.
@@ -48,9 +71,9 @@ pub(crate) struct Weights {
 
 impl Weights {
     /// Copies a burn network's weights.
-    pub fn from_net(net: &SurrogateNet) -> Self {
-        let layers = net
-            .cells
+    pub fn from_net(net: &impl LayersAndHead) -> Self {
+        let (cells, head) = net.parts();
+        let layers = cells
             .iter()
             .map(|cell| {
                 let w_ih = to_vec_f32(cell.input.weight.val());
@@ -63,20 +86,20 @@ impl Weights {
                 }
             })
             .collect();
-        let head_w = to_vec_f32(net.head.weight.val());
-        let hidden = net.cells[0].hidden;
+        let head_w = to_vec_f32(head.weight.val());
+        let hidden = cells[0].hidden;
         let n = head_w.len() / hidden;
         Self {
             hidden,
             n,
             layers,
             head_w,
-            head_b: bias_of(&net.head, n),
+            head_b: bias_of(head, n),
         }
     }
 
     /// A burn network with these weights, on `device`.
-    pub fn to_net(&self, device: &Device) -> SurrogateNet {
+    pub fn to_net<N: LayersAndHead>(&self, device: &Device) -> N {
         let param2 = |v: &[f32], shape: [usize; 2]| {
             Param::from_tensor(Tensor::from_data(
                 TensorData::new(v.to_vec(), shape),
@@ -105,13 +128,11 @@ impl Weights {
                 hidden: h,
             })
             .collect();
-        SurrogateNet {
-            cells,
-            head: Linear {
-                weight: param2(&self.head_w, [h, self.n]),
-                bias: Some(param1(&self.head_b)),
-            },
-        }
+        let head = Linear {
+            weight: param2(&self.head_w, [h, self.n]),
+            bias: Some(param1(&self.head_b)),
+        };
+        N::from_parts(cells, head)
     }
 
     /// Zeros of the same shapes.
@@ -148,48 +169,6 @@ impl Weights {
     pub fn add(&mut self, other: &Weights) {
         for (a, b) in self.tensors_mut().into_iter().zip(other.tensors()) {
             a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
-        }
-    }
-}
-
-/// The output map and feature constants in normalized units, `f32` (see
-/// [`OutputTensors::new`](crate::surrogate::model::OutputTensors::new), which uploads them):
-/// the tracking-error feature `e = c0 + c1 u - c2 s_q` and the map `s_k = alpha s_{k-1} + r + g y`.
-#[derive(Debug, Clone)]
-pub(crate) struct OutputConsts {
-    /// `[m]`.
-    pub c0: Vec<f32>,
-    /// `[m]`.
-    pub c1: Vec<f32>,
-    /// `[m]`.
-    pub c2: Vec<f32>,
-    /// `alpha` in `f32` (`OutputTensors` keeps the `f64` one).
-    pub alpha: f32,
-    /// `[n]`.
-    pub r: Vec<f32>,
-    /// `[n]`.
-    pub g: Vec<f32>,
-}
-
-impl OutputConsts {
-    pub fn new(norm: &Normalization, mode: OutputMode) -> Self {
-        let (alpha, offset, scale) = norm.output_map(mode);
-        let (mu, sd) = (&norm.state.mean, &norm.state.sd);
-        let m = norm.diagnosed;
-        let (cm, cs) = (&norm.command, &norm.tracking);
-        Self {
-            c0: (0..m)
-                .map(|j| ((cm.mean[j] - mu[3 + j] - cs.mean[j]) / cs.sd[j]) as f32)
-                .collect(),
-            c1: (0..m).map(|j| (cm.sd[j] / cs.sd[j]) as f32).collect(),
-            c2: (0..m).map(|j| (sd[3 + j] / cs.sd[j]) as f32).collect(),
-            alpha: alpha as f32,
-            r: (0..offset.len())
-                .map(|j| ((offset[j] + (alpha - 1.0) * mu[j]) / sd[j]) as f32)
-                .collect(),
-            g: (0..offset.len())
-                .map(|j| (scale[j] / sd[j]) as f32)
-                .collect(),
         }
     }
 }

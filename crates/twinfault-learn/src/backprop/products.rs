@@ -5,7 +5,7 @@ use nalgebra::{Dyn, MatrixView, MatrixViewMut};
 /// `c = beta c + A B` on row-major buffers: `A` is `r x k` (`a` holds `A^T`, `k x r`, when `ta`),
 /// `B` is `k x q` (`b` holds `B^T` when `tb`), `c` is `r x q`.
 #[allow(clippy::too_many_arguments)]
-pub(super) fn gemm(
+pub(crate) fn gemm(
     c: &mut [f32],
     a: &[f32],
     ta: bool,
@@ -20,7 +20,7 @@ pub(super) fn gemm(
 
 /// [`gemm`] with `c` scaled by `beta` first (`0`: overwritten, not read).
 #[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_beta(
+pub(crate) fn gemm_beta(
     c: &mut [f32],
     a: &[f32],
     ta: bool,
