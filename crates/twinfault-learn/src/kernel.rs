@@ -181,11 +181,66 @@ pub(crate) fn tanh_in_place<T: Real>(z: &mut [T]) {
     }
 }
 
-/// `y <- y + a x`.
+/// `out[d] = sum_j a[d][j] w[j]` for each row `d` of `a: [rows, k]`, with `w: [k, n]` and
+/// `out: [rows, n]`: every element summed over `j` in order from zero, the same sums as one
+/// `y <- y + a_j w_j` per `j` into a zeroed row, but with the sums held in registers (four rows and two
+/// vectors of columns at a time), so each weight is read once per four rows and no sum is
+/// stored and reloaded per `j`.
+#[inline]
+pub(crate) fn rows_times<T: Real>(a: &[T], w: &[T], k: usize, n: usize, out: &mut [T]) {
+    let rows = out.len() / n;
+    let mut d = 0;
+    while d + 4 <= rows {
+        rows_times_group::<T, 4>(a, w, k, n, d, out);
+        d += 4;
+    }
+    match rows - d {
+        0 => {}
+        1 => rows_times_group::<T, 1>(a, w, k, n, d, out),
+        2 => rows_times_group::<T, 2>(a, w, k, n, d, out),
+        _ => rows_times_group::<T, 3>(a, w, k, n, d, out),
+    }
+}
+
+/// [`rows_times`] for the `K` rows from `d0`.
 #[inline(always)]
-pub(crate) fn axpy<T: Real>(y: &mut [T], a: T, x: &[T]) {
-    for (yi, &xi) in y.iter_mut().zip(x) {
-        *yi = *yi + a * xi;
+fn rows_times_group<T: Real, const K: usize>(
+    a: &[T],
+    w: &[T],
+    k: usize,
+    n: usize,
+    d0: usize,
+    out: &mut [T],
+) {
+    let lanes = T::BLOCK / 4;
+    let tile = 2 * lanes;
+    let body = n - n % tile;
+    let zero = T::ZERO.splat();
+    for col in (0..body).step_by(tile) {
+        let mut acc = [[zero; 2]; K];
+        for j in 0..k {
+            let w0 = T::load(&w[j * n + col..]);
+            let w1 = T::load(&w[j * n + col + lanes..]);
+            for (q, acc) in acc.iter_mut().enumerate() {
+                let s = a[(d0 + q) * k + j].splat();
+                acc[0] = acc[0] + s * w0;
+                acc[1] = acc[1] + s * w1;
+            }
+        }
+        for (q, acc) in acc.iter().enumerate() {
+            let at = (d0 + q) * n + col;
+            T::store(acc[0], &mut out[at..]);
+            T::store(acc[1], &mut out[at + lanes..]);
+        }
+    }
+    for col in body..n {
+        for q in 0..K {
+            let mut s = T::ZERO;
+            for j in 0..k {
+                s = s + a[(d0 + q) * k + j] * w[j * n + col];
+            }
+            out[(d0 + q) * n + col] = s;
+        }
     }
 }
 
@@ -626,6 +681,40 @@ mod tests {
             }
         }
         v
+    }
+
+    #[test]
+    fn register_blocked_row_products_equal_row_by_row_updates_bit_for_bit() {
+        fn check<T: Real>(rows: usize, k: usize, n: usize) {
+            let val = |i: usize| T::from_f64(((i * 7919) % 1013) as f64 / 97.0 - 5.0);
+            let a: Vec<T> = (0..rows * k).map(val).collect();
+            let w: Vec<T> = (0..k * n).map(|i| val(i + 31)).collect();
+            let mut want = vec![T::ZERO; rows * n];
+            for d in 0..rows {
+                let y = &mut want[d * n..(d + 1) * n];
+                for j in 0..k {
+                    for (yi, &wi) in y.iter_mut().zip(&w[j * n..(j + 1) * n]) {
+                        *yi = *yi + a[d * k + j] * wi;
+                    }
+                }
+            }
+            let mut got = vec![T::ONE; rows * n];
+            rows_times(&a, &w, k, n, &mut got);
+            let bits = |v: &[T]| v.iter().map(|x| x.to_f64().to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "{rows} x {k} x {n}");
+        }
+        // The surrogate's second layer (11 directions, H = 64), every row-group remainder and
+        // a column tail.
+        for (rows, k, n) in [
+            (11, 64, 256),
+            (4, 5, 37),
+            (1, 3, 16),
+            (2, 9, 7),
+            (7, 33, 71),
+        ] {
+            check::<f32>(rows, k, n);
+            check::<f64>(rows, k, n);
+        }
     }
 
     #[test]

@@ -120,6 +120,7 @@ pub struct StepScratch<T: Real = f32> {
     /// Tangents of the hidden state, one H-row per direction (`n + m` rows).
     dh: Vec<T>,
     dh_next: Vec<T>,
+    /// Tangents of a layer's pre-activations, one 4H-row per direction.
     dz: Vec<T>,
     /// One output's Jacobian row, all directions.
     row: Vec<T>,
@@ -289,7 +290,7 @@ impl<T: Real> SurrogateStep<T> {
             coef: TangentCoef::new(hs),
             dh: vec![T::ZERO; dirs * hs],
             dh_next: vec![T::ZERO; dirs * hs],
-            dz: vec![T::ZERO; 4 * hs],
+            dz: vec![T::ZERO; dirs * 4 * hs],
             row: vec![T::ZERO; dirs],
         }
     }
@@ -544,22 +545,25 @@ impl<T: Real> SurrogateStep<T> {
         let dirs = if du.is_some() { n + m } else { n };
         for (l, cell) in self.cells.iter().enumerate() {
             s.coef.fill(&s.traces[l]);
+            let h4 = 4 * hs;
+            if l > 0 {
+                // The pre-activations' tangents, every direction at once.
+                crate::kernel::rows_times(
+                    &s.dh[..dirs * hs],
+                    &cell.w_ih,
+                    hs,
+                    h4,
+                    &mut s.dz[..dirs * h4],
+                );
+            }
             for d in 0..dirs {
                 let dh = &mut s.dh_next[d * hs..(d + 1) * hs];
-                if l == 0 {
-                    let row = &cell.w_ih[d * 4 * hs..(d + 1) * 4 * hs];
-                    CellWeights::tangent(&s.coef, row, dh);
+                let dz = if l == 0 {
+                    &cell.w_ih[d * h4..(d + 1) * h4]
                 } else {
-                    s.dz.fill(T::ZERO);
-                    for (j, &dhj) in s.dh[d * hs..(d + 1) * hs].iter().enumerate() {
-                        crate::kernel::axpy(
-                            &mut s.dz,
-                            dhj,
-                            &cell.w_ih[j * 4 * hs..(j + 1) * 4 * hs],
-                        );
-                    }
-                    CellWeights::tangent(&s.coef, &s.dz, dh);
-                }
+                    &s.dz[d * h4..(d + 1) * h4]
+                };
+                CellWeights::tangent(&s.coef, dz, dh);
             }
             std::mem::swap(&mut s.dh, &mut s.dh_next);
         }
