@@ -7,11 +7,9 @@
 //! order burn's forward draws them (step by step, layer by layer, row-major `[batch, H]`), so the
 //! batches and masks of every epoch are the ones the burn trainer sees.
 
-use rand::rngs::Xoshiro256PlusPlus;
-
 use crate::backprop::{Adam, LayerTape, Weights, gemm, gemm_beta};
 use crate::classifier::config::Pooling;
-use crate::classifier::model::{ClassifierNet, draw_mask};
+use crate::classifier::model::{ClassifierNet, Masks, draw_mask};
 
 crate::backprop::layers_and_head!(ClassifierNet);
 
@@ -41,12 +39,6 @@ impl Tape {
     }
 }
 
-/// Dropout: the probability and the RNG the masks are drawn from.
-pub(crate) struct Dropout<'a> {
-    pub rng: &'a mut Xoshiro256PlusPlus,
-    pub prob: f64,
-}
-
 /// Runs `x: [rows, steps, F]` (batch-major, as `pack` lays it out) forward, recording it in
 /// `tape`; dropout only when `dropout` is given.
 pub(crate) fn forward(
@@ -55,7 +47,7 @@ pub(crate) fn forward(
     rows: usize,
     steps: usize,
     pooling: Pooling,
-    mut dropout: Option<Dropout<'_>>,
+    mut dropout: Option<Masks<'_>>,
     tape: &mut Tape,
 ) {
     let hsz = w.hidden;
@@ -272,7 +264,7 @@ impl KernelTrainer {
         steps: usize,
         labels: &[i64],
         pooling: Pooling,
-        dropout: Dropout<'_>,
+        dropout: Masks<'_>,
         learning_rate: f64,
     ) -> (f64, usize) {
         let rows = labels.len();
@@ -341,7 +333,6 @@ mod tests {
     use super::*;
     use crate::backend::training_device;
     use crate::backprop::testing::{assert_close, burn_grads, relative};
-    use crate::classifier::model::Masks;
     use crate::lstm::to_vec_f32;
 
     /// Four sequences of nine steps through a two-layer net with dropout, both poolings: the
@@ -374,7 +365,7 @@ mod tests {
             );
             let (logits, loss_b) = burn_loss(&net, pooling, &mut ra);
             let mut tape = Tape::default();
-            let dropout = Dropout {
+            let dropout = Masks {
                 rng: &mut rb,
                 prob: 0.3,
             };

@@ -17,7 +17,7 @@ use twinfault_data::Trajectory;
 
 use crate::backend::{inference_device, training_device};
 use crate::backprop::Weights;
-use crate::classifier::backprop::{Dropout, KernelTrainer};
+use crate::classifier::backprop::KernelTrainer;
 use crate::classifier::config::ClassifierConfig;
 use crate::classifier::data::{Standardization, check_trajectories, feature_dim, pack};
 use crate::classifier::model::{Classifier, ClassifierNet, Masks};
@@ -173,16 +173,12 @@ pub fn train_classifier(
             };
             seen += chunk.len();
             if let Some(k) = kernel.as_mut() {
-                let dropout = Dropout {
-                    rng: masks.rng,
-                    prob: masks.prob,
-                };
                 let (sum, right) = k.step(
                     &data,
                     steps,
                     &labels,
                     config.pooling,
-                    dropout,
+                    masks,
                     config.learning_rate,
                 );
                 loss_sum += sum;
