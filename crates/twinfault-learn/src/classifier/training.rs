@@ -197,12 +197,14 @@ pub fn train_classifier(
         }
         let (val_loss, val_accuracy, kept) = match kernel.as_mut() {
             Some(k) => {
-                let (loss, acc) = evaluate_kernel(k, &val_x, &val_y, f, config);
+                let (loss, acc) = evaluate(&val_x, &val_y, f, |data, steps, labels| {
+                    k.evaluate(&data, steps, &labels, config.pooling)
+                });
                 (loss, acc, Kept::Weights(k.weights.clone()))
             }
             None => {
                 let valid = net.valid();
-                let (loss, acc) = evaluate(&valid, &val_x, &val_y, f, config, &val_loss_fn);
+                let (loss, acc) = evaluate_burn(&valid, &val_x, &val_y, f, config, &val_loss_fn);
                 (loss, acc, Kept::Net(valid))
             }
         };
@@ -273,27 +275,6 @@ enum Kept {
     Weights(Weights),
 }
 
-/// [`evaluate`] with the kernel trainer's forward pass.
-fn evaluate_kernel(
-    k: &mut KernelTrainer,
-    xs: &[Vec<f32>],
-    ys: &[i64],
-    f: usize,
-    config: &ClassifierConfig,
-) -> (f64, f64) {
-    let (mut loss_sum, mut hits) = (0.0, 0usize);
-    let idx: Vec<usize> = (0..xs.len()).collect();
-    for chunk in idx.chunks(128) {
-        let seqs: Vec<&Vec<f32>> = chunk.iter().map(|&i| &xs[i]).collect();
-        let (data, steps) = pack(&seqs, f);
-        let labels: Vec<i64> = chunk.iter().map(|&i| ys[i]).collect();
-        let (sum, right) = k.evaluate(&data, steps, &labels, config.pooling);
-        loss_sum += sum;
-        hits += right;
-    }
-    (loss_sum / xs.len() as f64, hits as f64 / xs.len() as f64)
-}
-
 fn count_hits(logits: Tensor<2>, labels: &[i64]) -> usize {
     let pred: Vec<i64> = logits
         .argmax(1)
@@ -304,7 +285,29 @@ fn count_hits(logits: Tensor<2>, labels: &[i64]) -> usize {
     pred.iter().zip(labels).filter(|(p, l)| p == l).count()
 }
 
+/// The mean loss and the accuracy of `batch` (a packed chunk's data, steps and labels, giving
+/// its summed loss and right decisions) over `xs`, in chunks of 128.
 fn evaluate(
+    xs: &[Vec<f32>],
+    ys: &[i64],
+    f: usize,
+    mut batch: impl FnMut(Vec<f32>, usize, Vec<i64>) -> (f64, usize),
+) -> (f64, f64) {
+    let (mut loss_sum, mut hits) = (0.0, 0usize);
+    let idx: Vec<usize> = (0..xs.len()).collect();
+    for chunk in idx.chunks(128) {
+        let seqs: Vec<&Vec<f32>> = chunk.iter().map(|&i| &xs[i]).collect();
+        let (data, steps) = pack(&seqs, f);
+        let labels: Vec<i64> = chunk.iter().map(|&i| ys[i]).collect();
+        let (sum, right) = batch(data, steps, labels);
+        loss_sum += sum;
+        hits += right;
+    }
+    (loss_sum / xs.len() as f64, hits as f64 / xs.len() as f64)
+}
+
+/// [`evaluate`] with burn's forward pass of `net`.
+fn evaluate_burn(
     net: &ClassifierNet,
     xs: &[Vec<f32>],
     ys: &[i64],
@@ -313,18 +316,13 @@ fn evaluate(
     loss_fn: &burn::nn::loss::CrossEntropyLoss,
 ) -> (f64, f64) {
     let device = inference_device();
-    let (mut loss_sum, mut hits) = (0.0, 0usize);
-    let idx: Vec<usize> = (0..xs.len()).collect();
-    for chunk in idx.chunks(128) {
-        let seqs: Vec<&Vec<f32>> = chunk.iter().map(|&i| &xs[i]).collect();
-        let (data, steps) = pack(&seqs, f);
-        let x = Tensor::from_data(TensorData::new(data, [chunk.len(), steps, f]), &device);
-        let labels: Vec<i64> = chunk.iter().map(|&i| ys[i]).collect();
-        let y: Tensor<1, Int> =
-            Tensor::from_data(TensorData::new(labels.clone(), [chunk.len()]), &device);
+    evaluate(xs, ys, f, |data, steps, labels| {
+        let n = labels.len();
+        let x = Tensor::from_data(TensorData::new(data, [n, steps, f]), &device);
+        let y: Tensor<1, Int> = Tensor::from_data(TensorData::new(labels.clone(), [n]), &device);
         let logits = net.forward(x, config.pooling, None);
-        hits += count_hits(logits.clone(), &labels);
-        loss_sum += f64::from(loss_fn.forward(logits, y).into_scalar::<f32>()) * chunk.len() as f64;
-    }
-    (loss_sum / xs.len() as f64, hits as f64 / xs.len() as f64)
+        let right = count_hits(logits.clone(), &labels);
+        let loss = f64::from(loss_fn.forward(logits, y).into_scalar::<f32>()) * n as f64;
+        (loss, right)
+    })
 }
