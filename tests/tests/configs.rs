@@ -157,6 +157,10 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &["bank.halving_share", "(0, 1]"],
         ),
         (
+            &with("[bank]\nhalving_share = 0.4\nhalving_rounds = 3"),
+            &["bank.halving_rounds", "below 1"],
+        ),
+        (
             &with("[bank]\nhalving_drop_se = -1.0"),
             &["bank.halving_drop_se", "positive"],
         ),

@@ -216,6 +216,7 @@ pub(crate) fn calibrate_all(
     let halving = (section.select_on_twin && section.halving_share < 1.0).then_some(
         crate::selection::Halving {
             share: section.halving_share,
+            rounds: section.halving_rounds,
             drop_se: section.halving_drop_se,
         },
     );
@@ -278,9 +279,10 @@ pub(crate) fn calibrate_all(
     };
     let select_clip = section.select_on_twin
         && section.augmented_detection == twinfault_filter::DetectionStatistic::LikelihoodRatio;
-    // The bar's steps: one bank run over the calibration split each (with halving, two per
-    // grid point: its first round, then its other runs or its drop).
-    let rounds = if halving.is_some() { 2 } else { 1 };
+    // The bar's steps: one bank run over the calibration split each (with halving, one per
+    // grid point and round: its run on the round's runs, or its drop; a dropped point skips
+    // its later rounds).
+    let rounds = halving.map_or(1, |h| h.rounds + 1);
     steps.expect(
         rounds * paper_grid.len()
             + if section.augmented {

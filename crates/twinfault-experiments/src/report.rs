@@ -342,14 +342,18 @@ fn selection_summary(s: &mut String, metrics: &Metrics) {
             .iter()
             .filter(|r| r.bank == bank && r.dropped)
             .collect();
-        let candidates = match dropped.first() {
-            None => of.len().to_string(),
-            Some(d) => format!(
-                "{} (+ {} dropped after {} runs)",
-                of.len(),
-                dropped.len(),
-                d.n
-            ),
+        let mut after = std::collections::BTreeMap::<usize, usize>::new();
+        for d in &dropped {
+            *after.entry(d.n).or_insert(0) += 1;
+        }
+        let candidates = if after.is_empty() {
+            of.len().to_string()
+        } else {
+            let when: Vec<String> = after
+                .iter()
+                .map(|(n, count)| format!("{count} dropped after {n} runs"))
+                .collect();
+            format!("{} (+ {})", of.len(), when.join(", "))
         };
         let within = of.iter().filter(|r| r.within_one_se).count();
         let best = of

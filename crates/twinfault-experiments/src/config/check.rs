@@ -178,6 +178,16 @@ impl ExperimentConfig {
                 format!("{share}: expected a share of the calibration runs in (0, 1]"),
             ));
         }
+        let rounds = self.bank.halving_rounds;
+        if rounds == 0 || (share < 1.0 && share * rounds as f64 >= 1.0) {
+            return Err(bad(
+                "bank.halving_rounds",
+                format!(
+                    "{rounds}: expected at least 1 round, with rounds × halving_share ({share}) \
+                     below 1 so that the last round has runs left"
+                ),
+            ));
+        }
         let drop_se = self.bank.halving_drop_se;
         if !(drop_se.is_finite() && drop_se > 0.0) {
             return Err(bad(

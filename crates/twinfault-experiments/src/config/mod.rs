@@ -250,11 +250,18 @@ pub struct BankSection {
     /// cross-validation, see `crate::selection`) (default: `[1.0]`).
     pub margin_clip_grid: Vec<f64>,
     /// Successive halving of the selection: the share of each label's calibration runs every
-    /// grid point runs on first, in `(0, 1]`; points hopeless there (see `halving_drop_se`) run
-    /// no further, and the selection table marks them `dropped` with their first-round scores.
-    /// `1` runs every point on every run (default: `1.0`).
+    /// grid point runs on first (and each further round adds, see `halving_rounds`), in
+    /// `(0, 1]`; points hopeless there (see `halving_drop_se`) run no further, and the
+    /// selection table marks them `dropped` with the scores (and `n`) of the round that dropped
+    /// them. `1` runs every point on every run (default: `1.0`).
     pub halving_share: f64,
-    /// How far behind a grid point must be after the first round of halving to be dropped: at
+    /// Rounds of successive halving before the last: round `r` (from 1) runs the points still
+    /// in on the first `r · halving_share` of each label's runs and drops those hopeless there,
+    /// the last runs the others on every run; `halving_rounds · halving_share` must stay below
+    /// 1 (default: `1`, a single round).
+    #[serde(skip_serializing_if = "is_one")]
+    pub halving_rounds: usize,
+    /// How far behind a grid point must be after a round of halving to be dropped: at
     /// every margin clip, its best candidate's criterion more than this many standard errors
     /// (of the run-by-run difference) below the best candidate's; a difference that is the same
     /// on every run counts as beyond any number, so keep the first round to tens of runs or
@@ -314,6 +321,7 @@ impl Default for BankSection {
             selection_folds: 5,
             margin_clip_grid: vec![MARGIN_CLIP],
             halving_share: 1.0,
+            halving_rounds: 1,
             halving_drop_se: 3.0,
             change_point_drift_grid: vec![0.0],
             change_point_onset_grid: vec![twinfault_filter::OnsetSource::LikelihoodChangePoint],
@@ -421,6 +429,12 @@ pub struct ExperimentConfig {
     /// A noise sweep instead of a single run (default: none).
     #[serde(default)]
     pub sweep: Option<SweepSection>,
+}
+
+/// Whether a count is its default of 1 (left out of the resolved configuration, so that a
+/// configuration without it keeps its stage keys).
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 fn default_seed() -> u64 {

@@ -1,5 +1,6 @@
 //! Successive halving of a selection's grid: every grid point runs first on a share of the
-//! calibration runs; the points hopeless there run no further, the others on the rest.
+//! calibration runs; the points hopeless there run no further, the others on the next share,
+//! round by round, and the survivors of the last round on the rest.
 
 use twinfault_data::Trajectory;
 use twinfault_filter::Diagnosis;
@@ -8,12 +9,16 @@ use super::Record;
 use super::criterion::{best_of, clipped, criteria};
 
 /// Successive halving of a selection's grid: every grid point runs first on a share of the
-/// calibration runs, and the points hopeless there run no further (see the
-/// [selection](crate::selection) docs).
+/// calibration runs, and the points hopeless there run no further; with more rounds, the
+/// others run on the next share and are judged again (see the [selection](crate::selection)
+/// docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Halving {
-    /// Share of each label's calibration runs in the first round, in `(0, 1)`.
+    /// Share of each label's calibration runs each round adds, in `(0, 1)`.
     pub share: f64,
+    /// Rounds before the last (≥ 1): round `r` judges the points on the first `r · share` of
+    /// each label's runs, and `rounds · share < 1`.
+    pub rounds: usize,
     /// How many standard errors of the paired difference the best candidate must beat a
     /// point's best candidate by, at every clip, for the point to be dropped.
     pub drop_se: f64,
@@ -37,6 +42,30 @@ pub(super) fn first_round(runs: &[&Trajectory], share: f64) -> (Vec<usize>, Vec<
     })
 }
 
+/// The runs of round `round` (from 1) of `halving` and the runs it adds to the round before,
+/// as indices into `runs` in their order; after the last round (`round > halving.rounds`),
+/// every run.
+pub(super) fn round_runs(
+    runs: &[&Trajectory],
+    halving: &Halving,
+    round: usize,
+) -> (Vec<usize>, Vec<usize>) {
+    let upto = |r: usize| -> Vec<usize> {
+        match r {
+            0 => Vec::new(),
+            r if r > halving.rounds => (0..runs.len()).collect(),
+            r => first_round(runs, halving.share * r as f64).0,
+        }
+    };
+    let (before, now) = (upto(round - 1), upto(round));
+    let added = now
+        .iter()
+        .copied()
+        .filter(|i| !before.contains(i))
+        .collect();
+    (now, added)
+}
+
 /// Diagnoses of the runs at `first` and at `rest` (each in that order), merged into the order
 /// of the runs.
 pub(super) fn in_run_order(
@@ -45,15 +74,14 @@ pub(super) fn in_run_order(
     first_at: &[usize],
     rest_at: &[usize],
 ) -> Vec<Diagnosis> {
-    let mut all: Vec<Option<Diagnosis>> = vec![None; first_at.len() + rest_at.len()];
-    for (d, &i) in first
-        .into_iter()
-        .zip(first_at)
-        .chain(rest.into_iter().zip(rest_at))
-    {
-        all[i] = Some(d);
-    }
-    all.into_iter().flatten().collect()
+    let mut all: Vec<(usize, Diagnosis)> = first_at
+        .iter()
+        .copied()
+        .zip(first)
+        .chain(rest_at.iter().copied().zip(rest))
+        .collect();
+    all.sort_by_key(|(i, _)| *i);
+    all.into_iter().map(|(_, d)| d).collect()
 }
 
 /// Which grid points are hopeless after the first round: at every clip, the best candidate's
@@ -118,6 +146,32 @@ mod tests {
         );
         let order: Vec<f64> = merged.iter().map(|d| d.score[0]).collect();
         assert_eq!(order, (0..9).map(f64::from).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn each_round_adds_the_next_share_of_each_label_and_the_last_adds_the_rest() {
+        // Labels 0 and 1 with 8 and 4 runs; rounds of a quarter: 2 + 1, then 4 + 2, then all.
+        let runs = runs_with_labels(&[0, 1, 0, 0, 1, 0, 1, 0, 0, 1, 0, 0]);
+        let refs: Vec<&Trajectory> = runs.iter().collect();
+        let h = Halving {
+            share: 0.25,
+            rounds: 2,
+            drop_se: 3.0,
+        };
+        assert_eq!(round_runs(&refs, &h, 1), (vec![0, 1, 2], vec![0, 1, 2]));
+        assert_eq!(
+            round_runs(&refs, &h, 2),
+            (vec![0, 1, 2, 3, 4, 5], vec![3, 4, 5])
+        );
+        let (all, added) = round_runs(&refs, &h, 3);
+        assert_eq!(all, (0..12).collect::<Vec<_>>());
+        assert_eq!(added, (6..12).collect::<Vec<_>>());
+        // A round's diagnoses merge with the next round's into the order of the runs, also
+        // when they are not yet all of them.
+        let d = |v: f64| diagnosis(vec![v, 1.0, 1.0]);
+        let merged = in_run_order(vec![d(0.0), d(2.0)], vec![d(1.0), d(5.0)], &[0, 2], &[1, 5]);
+        let order: Vec<f64> = merged.iter().map(|d| d.score[0]).collect();
+        assert_eq!(order, vec![0.0, 1.0, 2.0, 5.0]);
     }
 
     #[test]

@@ -45,9 +45,11 @@
 //! **Successive halving** (optional, [`Halving`]): every grid point first runs on a stratified
 //! share of the calibration runs and is scored there by the same cross-validation; a point
 //! whose best candidate trails the best, at every clip, by more than the configured number of
-//! standard errors of their run-by-run difference runs no further. The others run on the rest
-//! and are scored on all runs as above, so a point that would have been kept is never lost to
-//! the halving unless it was that far behind; the dropped rows stay in the table, marked.
+//! standard errors of their run-by-run difference runs no further. With more rounds the others
+//! run on the next share and are judged again on all the runs so far; after the last round the
+//! survivors run on the rest and are scored on all runs as above, so a point that would have
+//! been kept is never lost to the halving unless it was that far behind; the dropped rows stay
+//! in the table, marked, with the scores and run count of the round that dropped them.
 
 use twinfault_data::{Condition, Trajectory};
 use twinfault_filter::{
@@ -66,7 +68,7 @@ mod scoring;
 use crate::evaluate::{BankInput, diagonal, run_bank, run_bank_each_onset};
 use criterion::{best_of, criteria, keep};
 pub use halving::Halving;
-use halving::{first_round, hopeless_points, in_run_order};
+use halving::{hopeless_points, in_run_order, round_runs};
 use scoring::Scoring;
 
 pub use crate::config::MARGIN_CLIP;
@@ -253,24 +255,33 @@ where
     }
     let first = table.len();
     let groups = run_groups(grid);
-    // Successive halving: every group runs on the first round's runs, the hopeless ones no
-    // further, the others on the rest, so that every survivor is scored on all of them.
-    let (round, rest) = match ctx.halving {
-        Some(h) => first_round(ctx.runs, h.share),
+    // Successive halving: every group runs on the first round's runs; after each round the
+    // hopeless ones run no further, the others on the next round's runs, so that every
+    // survivor of the last round is scored on all of them.
+    let (mut have, _) = match &ctx.halving {
+        Some(h) => round_runs(ctx.runs, h, 1),
         None => ((0..ctx.runs.len()).collect(), Vec::new()),
     };
-    let round_runs = pick(ctx.runs, &round);
-    // Per grid point: its diagnoses, of the first round's runs, then of every run in their
-    // order (`None`: dropped).
+    let rounds = ctx.halving.map_or(0, |h| h.rounds);
+    // Per grid point: its diagnoses of the runs `have` (in their order), `None` once dropped.
     let mut diagnosed: Vec<Option<Vec<Diagnosis>>> = vec![None; grid.len()];
-    // With halving, two steps of the progress bar per grid point: its first round, then its
-    // other runs or its drop.
-    let first_note = ctx
-        .halving
-        .map_or(String::new(), |_| format!(", first {} runs", round.len()));
+    // With halving, one step of the progress bar per grid point and round: its run on that
+    // round's runs, or its drop.
+    let note = |have: &[usize], added: usize| {
+        if ctx.halving.is_none() {
+            String::new()
+        } else if have.len() == added {
+            format!(", first {added} runs")
+        } else if have.len() == ctx.runs.len() {
+            format!(", the other {added} runs")
+        } else {
+            format!(", {added} more runs ({} of {})", have.len(), ctx.runs.len())
+        }
+    };
+    let have_runs = pick(ctx.runs, &have);
     for group in &groups {
-        say_group(name, grid, group, &first_note, progress);
-        let each = run_group(ctx, bank, group, &round_runs)?;
+        say_group(name, grid, group, &note(&have, have.len()), progress);
+        let each = run_group(ctx, bank, group, &have_runs)?;
         for (&g, d) in group.iter().zip(each) {
             diagnosed[g] = Some(d);
         }
@@ -293,52 +304,66 @@ where
             }
         }
     };
-    fit_gates(&mut diagnosed, &mut gates, &round_runs);
+    fit_gates(&mut diagnosed, &mut gates, &have_runs);
     let mut dropped_rows: Vec<(SelectionRow, Record)> = Vec::new();
-    if let Some(h) = ctx.halving {
+    let mut dropped = vec![false; grid.len()];
+    for round in 1..=rounds {
+        let Some(h) = ctx.halving else { break };
+        let have_runs = pick(ctx.runs, &have);
         let mut rows = Vec::new();
         let (records, point_of) =
-            Scoring::new(ctx, bank, &round_runs).score_grid(bank, &diagnosed, &mut rows)?;
+            Scoring::new(ctx, bank, &have_runs).score_grid(bank, &diagnosed, &mut rows)?;
         let hopeless =
             hopeless_points(&records, &point_of, grid.len(), ctx.margin_clips, h.drop_se);
-        let rest_runs = pick(ctx.runs, &rest);
-        let rest_note = format!(", the other {} runs", rest.len());
-        let mut dropped = vec![false; grid.len()];
+        let (next, added) = round_runs(ctx.runs, &h, round + 1);
+        let added_runs = pick(ctx.runs, &added);
+        let added_note = note(&next, added.len());
+        let mut now_dropped = vec![false; grid.len()];
         for group in &groups {
+            if group.iter().any(|&g| dropped[g]) {
+                continue;
+            }
             if group.iter().all(|&g| hopeless[g]) {
                 for &g in group {
                     progress(&format!(
                         "{name}: grid point {}/{} dropped as hopeless after {} of {} runs",
                         g + 1,
                         grid.len(),
-                        round.len(),
+                        have.len(),
                         ctx.runs.len()
                     ));
-                    (dropped[g], diagnosed[g]) = (true, None);
+                    (now_dropped[g], diagnosed[g]) = (true, None);
                 }
                 continue;
             }
-            say_group(name, grid, group, &rest_note, progress);
-            let each = if rest.is_empty() {
+            say_group(name, grid, group, &added_note, progress);
+            let each = if added.is_empty() {
                 vec![Vec::new(); group.len()]
             } else {
-                run_group(ctx, bank, group, &rest_runs)?
+                run_group(ctx, bank, group, &added_runs)?
             };
             for (&g, later) in group.iter().zip(each) {
                 let early = diagnosed[g].take().unwrap_or_default();
-                diagnosed[g] = Some(in_run_order(early, later, &round, &rest));
+                diagnosed[g] = Some(in_run_order(early, later, &have, &added));
             }
         }
-        dropped_rows = rows
-            .into_iter()
-            .zip(records)
-            .zip(point_of)
-            .filter(|(_, g)| dropped[*g])
-            .map(|((mut row, record), _)| {
-                row.dropped = true;
-                (row, record)
-            })
-            .collect();
+        dropped_rows.extend(
+            rows.into_iter()
+                .zip(records)
+                .zip(point_of)
+                .filter(|(_, g)| now_dropped[*g])
+                .map(|((mut row, record), _)| {
+                    row.dropped = true;
+                    (row, record)
+                }),
+        );
+        for (d, now) in dropped.iter_mut().zip(now_dropped) {
+            *d |= now;
+        }
+        have = next;
+        if round < rounds {
+            fit_gates(&mut diagnosed, &mut gates, &pick(ctx.runs, &have));
+        }
     }
     fit_gates(&mut diagnosed, &mut gates, ctx.runs);
     let scoring = Scoring::new(ctx, bank, ctx.runs);
