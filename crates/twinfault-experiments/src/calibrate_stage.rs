@@ -3,7 +3,7 @@
 //! (see [`crate::selection`]); the result is `runs/NAME/models/bank.json`.
 
 use twinfault_data::{Condition, Trajectory};
-use twinfault_filter::{BankConfig, Calibration};
+use twinfault_filter::{BankConfig, Calibration, ObserverBank};
 use twinfault_learn::Surrogate;
 
 use crate::artifacts::{BankModels, DetectorRow};
@@ -11,18 +11,14 @@ use crate::config::Experiment;
 use crate::datasets::spread;
 use crate::error::ExperimentError;
 use crate::evaluate::{
-    PhysicsInput, SurrogateInput, bank_modes, bank_predictions, calibrate_bank,
-    one_step_error_variance, onset_stats, run_bank, surrogate_hold_values,
+    BankVerdict, PhysicsInput, SurrogateInput, bank_modes, bank_predictions, each_trajectory,
+    one_step_error_variance, onset_stats, surrogate_hold_values,
 };
 use crate::models::{PhysicsModel, SurrogateModel};
 use crate::results::method;
 use crate::selection::{BankGrid, GridPoint, SelectionContext, SelectionTables, select_bank};
 use crate::stage::Steps;
 
-/// Keeps the likelihood-ratio clip of `clips` that detects the most faulty runs of `all` at the
-/// alarm level calibrated on `healthy` (ties: the shorter median delay, then the earlier clip),
-/// after the rest of `cfg` was chosen; returns the bank with that clip and its calibration. The
-/// decision is scored too, and ranks first, since a clip changes it under the threshold rule.
 /// What the detector search runs on: the bank's model and inputs, the false-alarm rate, and
 /// the calibration runs (twin data only).
 struct DetectorSearch<'a, M, I> {
@@ -36,6 +32,10 @@ struct DetectorSearch<'a, M, I> {
     all: &'a [&'a Trajectory],
 }
 
+/// Keeps the likelihood-ratio clip of `clips` that detects the most faulty runs of `all` at the
+/// alarm level calibrated on `healthy` (ties: the shorter median delay, then the earlier clip),
+/// after the rest of `cfg` was chosen; returns the bank with that clip and its calibration. The
+/// decision is scored too, and ranks first, since a clip changes it under the threshold rule.
 fn select_detector<M, I>(
     search: &DetectorSearch<'_, M, I>,
     cfg: &BankConfig,
@@ -48,14 +48,7 @@ where
     I: crate::evaluate::BankInput + Sync,
 {
     let &DetectorSearch {
-        model,
-        input,
-        calibration,
-        labels,
-        dt,
-        m,
-        healthy,
-        all,
+        labels, dt, m, all, ..
     } = search;
     /// (correct, detected, minus the median delay in ms).
     type Score = (usize, usize, i64);
@@ -67,19 +60,53 @@ where
             .unwrap_or_else(|| format!("label_{l}"))
     };
     let healthy_name = name(Condition::Healthy.id(m));
+    // Every clip's level from the healthy runs, then every clip's verdicts on all runs; the
+    // observers run once per run, the detector once per clip on their records.
+    let mut configs: Vec<BankConfig> = clips
+        .iter()
+        .map(|&clip| {
+            let mut c = cfg.clone();
+            c.detection.llr_clip = clip;
+            c
+        })
+        .collect();
+    // As `calibrate_bank` of each on the healthy runs, then `run_bank` of each on all.
+    let statistics = each_detection(
+        search,
+        &configs,
+        search.healthy,
+        |bank, x0, u, z| bank.nominal_statistics(x0, u, z),
+        |bank, c, _, _| bank.renominal_statistics(&c.detection),
+    )?;
+    let calibrations = statistics
+        .into_iter()
+        .map(|each| {
+            let stats: Vec<_> = each.into_iter().map(|(s, _)| s).collect();
+            twinfault_filter::calibrate(&stats, search.calibration)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    for (c, cal) in configs.iter_mut().zip(&calibrations) {
+        cal.apply(&mut c.detection)?;
+    }
+    let mut each = each_detection(
+        search,
+        &configs,
+        all,
+        |bank, x0, u, z| bank.diagnose(x0, u, z),
+        |bank, c, u, z| bank.rediagnose_with_detection(&c.detection, u, z),
+    )?;
     let mut best: Option<(Score, usize, BankConfig, Calibration)> = None;
-    for (i, &clip) in clips.iter().enumerate() {
+    for (i, ((&clip, c), cal)) in clips.iter().zip(configs).zip(calibrations).enumerate() {
         say(&format!(
             "{}: likelihood-ratio clip {}/{} ({clip})",
             method::MEKF_SURROGATE_AUGMENTED,
             i + 1,
             clips.len()
         ));
-        let mut c = cfg.clone();
-        c.detection.llr_clip = clip;
-        let cal = calibrate_bank(model, input, &c, calibration, m, healthy)?;
-        cal.apply(&mut c.detection)?;
-        let verdicts = run_bank(model, input, &c, m, all, &|| {})?;
+        let verdicts: Vec<BankVerdict> = std::mem::take(&mut each[i])
+            .into_iter()
+            .map(|(diagnosis, seconds)| BankVerdict { diagnosis, seconds })
+            .collect();
         // The evaluation's own bookkeeping: prediction rows, their onset statistics.
         let (pairs, rows) =
             bank_predictions("calibration", "", labels, &name, m, dt, all, &verdicts);
@@ -113,6 +140,50 @@ where
     table[row].chosen = true;
     Ok((cfg, cal))
 }
+
+/// What each of `configs` (alike but for their detectors) gives on every run of `runs`, per
+/// configuration and run, with its run's seconds: the observers run once per run (`first`, by
+/// `configs[0]`'s bank), the detector once per further configuration on their records
+/// (`again`: [`ObserverBank::renominal_statistics`], [`ObserverBank::rediagnose_with_detection`]).
+fn each_detection<M, I, T>(
+    search: &DetectorSearch<'_, M, I>,
+    configs: &[BankConfig],
+    runs: &[&Trajectory],
+    first: impl Fn(&mut ObserverBank<M>, &[f64], &[&[f64]], &[&[f64]]) -> FilterResult<T> + Sync,
+    again: impl Fn(&mut ObserverBank<M>, &BankConfig, &[&[f64]], &[&[f64]]) -> FilterResult<T> + Sync,
+) -> Result<Vec<Vec<(T, f64)>>, ExperimentError>
+where
+    M: twinfault_filter::DynamicsModel + Clone + Send + Sync,
+    I: crate::evaluate::BankInput + Sync,
+    T: Send,
+{
+    let each =
+        |bank: &mut ObserverBank<M>, _: &Trajectory, x0: &[f64], u: &[&[f64]], z: &[&[f64]]| {
+            let mut each = vec![first(bank, x0, u, z)?];
+            for c in &configs[1..] {
+                each.push(again(bank, c, u, z)?);
+            }
+            Ok(each)
+        };
+    let done = each_trajectory(
+        search.model,
+        search.input,
+        &configs[0],
+        search.m,
+        runs,
+        each,
+        &|| {},
+    )?;
+    let mut by_config: Vec<Vec<(T, f64)>> = configs.iter().map(|_| Vec::new()).collect();
+    for (each, seconds) in done {
+        for (v, t) in by_config.iter_mut().zip(each) {
+            v.push((t, seconds));
+        }
+    }
+    Ok(by_config)
+}
+
+type FilterResult<T> = Result<T, twinfault_filter::FilterError>;
 
 /// The offset observers' movement gate of `[bank] offset_gate_clip` (`None` at 0): the fault's
 /// magnitude is the twin's, `faults.offset_units` in radians.

@@ -192,7 +192,7 @@ where
 /// `diagnose` on every trajectory on all cores, one `config` bank per task, each given the
 /// trajectory, its initial state, inputs and measurements ([`samples`]): what it returns and
 /// the seconds it took, in the order of `trajectories`; `progress` after each.
-fn each_trajectory<M, I, T>(
+pub(crate) fn each_trajectory<M, I, T>(
     model: &M,
     input: &I,
     config: &BankConfig,

@@ -149,6 +149,7 @@ impl<M: DynamicsModel> ObserverBank<M> {
             e.feed_detector(k);
             e.steps += 1;
         }
+        e.phase1 = engine::Phase1::Statistics;
         Ok(e.nominal_statistics())
     }
 
@@ -216,6 +217,49 @@ impl<M: DynamicsModel> ObserverBank<M> {
         known_onset: Option<usize>,
     ) -> Result<Diagnosis, FilterError> {
         self.run_main(x0, steps, sample)?;
+        self.finish(steps, sample, known_onset)
+    }
+
+    /// [`diagnose`](Self::diagnose) of the trajectory the last `diagnose` diagnosed, by this
+    /// bank with its detector configured as `detection` (the statistic unchanged): bit for bit
+    /// what a bank so configured gives, but the observers the detector does not steer (the
+    /// nominal one and those from the first step) are not run again, only the detector on their
+    /// records and the plain stuck observers. `inputs` and `measurements` must be that
+    /// trajectory's. The bank's own configuration comes back with the next trajectory.
+    pub fn rediagnose_with_detection<U: AsRef<[f64]>, Z: AsRef<[f64]>>(
+        &mut self,
+        detection: &crate::DetectionConfig,
+        inputs: &[U],
+        measurements: &[Z],
+    ) -> Result<Diagnosis, FilterError> {
+        let sample = |k: usize| (inputs[k].as_ref(), measurements[k].as_ref());
+        self.check_trajectory(inputs.len(), measurements.len(), sample)?;
+        self.engine
+            .replay_detector(detection, engine::Phase1::Diagnosis, Some(inputs.len()))?;
+        self.engine.end_of_trajectory_detection();
+        self.finish(inputs.len(), sample, None)
+    }
+
+    /// [`nominal_statistics`](Self::nominal_statistics) of the trajectory the last
+    /// `nominal_statistics` ran, with the detector configured as `detection` (the statistic
+    /// unchanged), from the records of that run. The bank's own configuration comes back with
+    /// the next trajectory.
+    pub fn renominal_statistics(
+        &mut self,
+        detection: &crate::DetectionConfig,
+    ) -> Result<NominalStatistics, FilterError> {
+        self.engine
+            .replay_detector(detection, engine::Phase1::Statistics, None)?;
+        Ok(self.engine.nominal_statistics())
+    }
+
+    /// Phase 2 and the verdict after phase 1 ([`run_main`](Self::run_main)).
+    fn finish<'a>(
+        &mut self,
+        steps: usize,
+        sample: impl Fn(usize) -> (&'a [f64], &'a [f64]) + Copy,
+        known_onset: Option<usize>,
+    ) -> Result<Diagnosis, FilterError> {
         let raw = &self.engine.cfg.raw;
         let choice = OnsetChoice {
             source: raw.onset,
@@ -297,6 +341,7 @@ impl<M: DynamicsModel> ObserverBank<M> {
             let (u_prev, _) = sample(k.saturating_sub(1));
             e.step_main(u, z, u_prev, false);
         }
+        e.phase1 = engine::Phase1::Diagnosis;
         e.end_of_trajectory_detection();
         Ok(())
     }

@@ -7,6 +7,7 @@
 
 mod history;
 mod refine;
+mod replay;
 mod step;
 mod verdict;
 
@@ -159,6 +160,25 @@ pub(crate) struct Engine<M: DynamicsModel> {
     /// has plain stuck observers: before its onset a stuck observer is the nominal one, so it
     /// starts from here at its onset instead of recomputing the steps before.
     history: NominalHistory<M::Memory>,
+    /// The nominal observer's `tr S` at each step fed to the detector (for a replay).
+    trace_s_fed: Vec<f64>,
+    /// What the steps run since the last [`reset`](Self::reset) were (for a replay).
+    pub(crate) phase1: Phase1,
+    /// The bank's own configuration while a replay's detector stands in for its own (the next
+    /// reset restores it).
+    own: Option<ValidatedBankConfig>,
+}
+
+/// Which observers the steps since the last reset ran: what a replay of the detector may
+/// rebuild on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Phase1 {
+    /// Nothing yet.
+    None,
+    /// The nominal observer and those from the first step, one by one (the statistics).
+    Statistics,
+    /// Every observer but the plain stuck ones, batched (a diagnosis).
+    Diagnosis,
 }
 
 pub(crate) fn check_sample(
@@ -291,6 +311,9 @@ impl<M: DynamicsModel> Engine<M> {
             rec_x: vec![0.0; n + 1],
             rec_dx: DMatrix::zeros(n + 1, n + 1),
             history: NominalHistory::new(cfg.modes.iter().any(|m| matches!(m, Mode::Stuck { .. }))),
+            trace_s_fed: Vec::new(),
+            phase1: Phase1::None,
+            own: None,
             cfg,
         })
     }
@@ -302,6 +325,10 @@ impl<M: DynamicsModel> Engine<M> {
     /// Starts a trajectory at `x0`.
     pub(crate) fn reset(&mut self, x0: &[f64]) -> Result<(), FilterError> {
         check_sample("initial state x0", x0, self.cfg.dims.state)?;
+        if let Some(own) = self.own.take() {
+            self.detector = ResidualDetector::new(&own.raw.detection)?;
+            self.cfg = own;
+        }
         let n = x0.len();
         self.x0.copy_from_slice(x0);
         self.x0_aug[..n].copy_from_slice(x0);
@@ -317,6 +344,8 @@ impl<M: DynamicsModel> Engine<M> {
         self.moving = false;
         self.movement_start = false;
         self.movement_starts.clear();
+        self.trace_s_fed.clear();
+        self.phase1 = Phase1::None;
         Ok(())
     }
 
@@ -380,6 +409,13 @@ impl<M: DynamicsModel> Engine<M> {
             self.history.push(&nom.core);
         }
         let det = self.feed_detector(k);
+        self.push_traces();
+        self.steps += 1;
+        det
+    }
+
+    /// The detector's traces after a step (when traces are configured).
+    fn push_traces(&mut self) {
         if self.cfg.raw.trace {
             self.window_trace.push(self.detector.window_rmse());
             let mut g = self.detector.likelihood_cusums();
@@ -387,15 +423,21 @@ impl<M: DynamicsModel> Engine<M> {
                 c.push(g.next().unwrap_or(0.0));
             }
         }
-        self.steps += 1;
-        det
     }
 
     /// Feeds step `k` of the nominal observer (and of the fault observers running from the first
     /// step, for the likelihood ratio) to the detector; returns a new detection.
     pub(super) fn feed_detector(&mut self, k: usize) -> Option<Detection> {
         let nom = &self.obs[self.cfg.nominal];
-        let det = self.detector.push(nom.sq[k], nom.trace_s);
+        self.trace_s_fed.push(nom.trace_s);
+        self.detect_step(k)
+    }
+
+    /// The detector's step `k` from the records: the nominal observer's squared innovation and
+    /// `tr S`, and the log-likelihood ratios of the observers from the first step.
+    fn detect_step(&mut self, k: usize) -> Option<Detection> {
+        let nom = &self.obs[self.cfg.nominal];
+        let det = self.detector.push(nom.sq[k], self.trace_s_fed[k]);
         if self.from_start.is_empty() {
             return det;
         }
