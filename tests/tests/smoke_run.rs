@@ -23,10 +23,18 @@ fn png_size(path: &Path) -> (u32, u32) {
     (w, h)
 }
 
-#[test]
-fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
+/// `experiments/smoke.toml` with `overrides` (`key=value`) run into a new temporary directory.
+fn run_smoke(
+    overrides: &[&str],
+) -> (
+    tempfile::TempDir,
+    twinfault_experiments::Experiment,
+    RunOptions,
+    twinfault_experiments::RunSummary,
+) {
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/smoke.toml");
-    let exp = ExperimentConfig::load(&config).unwrap();
+    let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let exp = ExperimentConfig::load_with(&config, &overrides).unwrap();
     let tmp = tempfile::tempdir().unwrap();
     let opts = RunOptions {
         results_dir: tmp.path().join("results"),
@@ -35,6 +43,12 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         quiet: true,
     };
     let summary = twinfault_experiments::run(&exp, &opts).unwrap();
+    (tmp, exp, opts, summary)
+}
+
+#[test]
+fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
+    let (tmp, exp, opts, summary) = run_smoke(&[]);
     let figures = twinfault_plot::plot_results(&summary.results).unwrap();
 
     // metrics.json follows the contract.
@@ -355,4 +369,38 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
             .collect();
         assert_eq!(diagnosed, evaluated, "{method}");
     }
+}
+
+/// Successive halving over two rounds, end to end: smoke.toml's calibration split (2 runs per
+/// label) with rounds of 0.3 is judged after 5 runs, then after all 10, and every dropped row
+/// says after how many; the kept rows ran on every run.
+#[test]
+fn halving_in_rounds_drops_points_round_by_round_and_keeps_a_full_candidate() {
+    let (_tmp, exp, _, summary) = run_smoke(&["bank.halving_share=0.3", "bank.halving_rounds=2"]);
+    assert_eq!(exp.config.bank.halving_rounds, 2);
+    let text = std::fs::read_to_string(summary.results.join("metrics.json")).unwrap();
+    let m: Value = serde_json::from_str(&text).unwrap();
+    let selection = m["calibration"]["selection_on_twin_calibration_split"]
+        .as_array()
+        .unwrap();
+    let mut dropped_after = std::collections::BTreeSet::new();
+    for bank in ["mekf_surrogate", "mekf_surrogate_augmented"] {
+        let rows: Vec<&Value> = selection.iter().filter(|r| r["bank"] == bank).collect();
+        let kept: Vec<&&Value> = rows.iter().filter(|r| r["chosen"] == true).collect();
+        assert_eq!(kept.len(), 1, "{bank}");
+        for r in &rows {
+            let n = r["n"].as_u64().unwrap();
+            if r["dropped"] == true {
+                assert!([5, 10].contains(&n), "{bank}: {r}");
+                assert_eq!(r["chosen"], false);
+                dropped_after.insert(n);
+            } else {
+                assert_eq!(n, 10, "{bank}: {r}");
+            }
+        }
+    }
+    // The augmented bank's hopeless point of smoke.toml's own halving goes in the first round.
+    assert!(dropped_after.contains(&5), "{dropped_after:?}");
+    let report = std::fs::read_to_string(summary.results.join("report.md")).unwrap();
+    assert!(report.contains("dropped after 5 runs"), "{report}");
 }
