@@ -62,6 +62,11 @@ where
     let healthy_name = name(Condition::Healthy.id(m));
     // Every clip's level from the healthy runs, then every clip's verdicts on all runs; the
     // observers run once per run, the detector once per clip on their records.
+    say(&format!(
+        "{}: likelihood-ratio clips {clips:?} (the observers once per run, the detector once \
+         per clip)",
+        method::MEKF_SURROGATE_AUGMENTED,
+    ));
     let mut configs: Vec<BankConfig> = clips
         .iter()
         .map(|&clip| {
@@ -97,12 +102,6 @@ where
     )?;
     let mut best: Option<(Score, usize, BankConfig, Calibration)> = None;
     for (i, ((&clip, c), cal)) in clips.iter().zip(configs).zip(calibrations).enumerate() {
-        say(&format!(
-            "{}: likelihood-ratio clip {}/{} ({clip})",
-            method::MEKF_SURROGATE_AUGMENTED,
-            i + 1,
-            clips.len()
-        ));
         let verdicts: Vec<BankVerdict> = std::mem::take(&mut each[i])
             .into_iter()
             .map(|(diagnosis, seconds)| BankVerdict { diagnosis, seconds })
@@ -352,17 +351,12 @@ pub(crate) fn calibrate_all(
         && section.augmented_detection == twinfault_filter::DetectionStatistic::LikelihoodRatio;
     // The bar's steps: one bank run over the calibration split each (with halving, one per
     // grid point and round: its run on the round's runs, or its drop; a dropped point skips
-    // its later rounds).
+    // its later rounds), and one for the clip search.
     let rounds = halving.map_or(1, |h| h.rounds + 1);
     steps.expect(
         rounds * paper_grid.len()
             + if section.augmented {
-                rounds * grid.len()
-                    + if select_clip {
-                        section.llr_clip_grid.len()
-                    } else {
-                        0
-                    }
+                rounds * grid.len() + usize::from(select_clip)
             } else {
                 0
             }

@@ -8,6 +8,8 @@
 //! seeds train side by side, one per core; each seed's model is the one it trains alone.
 
 use std::collections::BTreeMap;
+
+use rayon::prelude::*;
 use std::time::Instant;
 
 use twinfault_data::{GlitchPolicy, Trajectory};
@@ -117,38 +119,47 @@ pub(crate) fn classifier_stage(
                         || workers > 1,
                     ..c.classifier.model.clone()
                 };
-                let mut trained = if workers > 1 {
-                    p.say(format!(
-                        "training the LSTM classifier (seeds {seeds:?}, {workers} at a time) on \
-                         {} twin trajectories{beside}",
-                        inputs.train.len()
-                    ));
-                    train_side_by_side(seeds, workers, |seed| {
-                        let out = train_classifier(inputs.train, m, &config(seed));
-                        if let Ok((_, r)) = &out {
-                            p.say(format!(
-                                "LSTM classifier seed {seed}: {} epochs, best validation \
-                                 accuracy {:.3} at epoch {}, {:.1} s",
-                                r.epochs_run, r.best_val_accuracy, r.best_epoch, r.seconds
-                            ));
-                        }
-                        Some(out)
-                    })
-                } else {
-                    Vec::new()
+                let train = |seed: u64| {
+                    if workers == 1 {
+                        p.say(format!(
+                            "training the LSTM classifier (seed {seed}) on {} twin \
+                             trajectories{beside}",
+                            inputs.train.len()
+                        ));
+                    }
+                    let out = train_classifier(inputs.train, m, &config(seed));
+                    if let (true, Ok((_, r))) = (workers > 1, &out) {
+                        p.say(format!(
+                            "LSTM classifier seed {seed}: {} epochs, best validation accuracy \
+                             {:.3} at epoch {}, {:.1} s",
+                            r.epochs_run, r.best_val_accuracy, r.best_epoch, r.seconds
+                        ));
+                    }
+                    out
                 };
-                for (i, &seed) in seeds.iter().enumerate() {
-                    let (model, report) = match trained.get_mut(i).and_then(Option::take) {
-                        Some(out) => out?,
-                        None => {
-                            p.say(format!(
-                                "training the LSTM classifier (seed {seed}) on {} twin \
-                                 trajectories{beside}",
-                                inputs.train.len()
-                            ));
-                            train_classifier(inputs.train, m, &config(seed))?
-                        }
-                    };
+                // Side by side on a pool of their own (not the one the calibration's banks run
+                // on beside this stage); results in the seeds' order either way.
+                let pool = (workers > 1)
+                    .then(|| {
+                        rayon::ThreadPoolBuilder::new()
+                            .num_threads(workers)
+                            .build()
+                            .ok()
+                    })
+                    .flatten();
+                let trained: Vec<_> = match &pool {
+                    Some(pool) => {
+                        p.say(format!(
+                            "training the LSTM classifier (seeds {seeds:?}, {workers} at a time) \
+                             on {} twin trajectories{beside}",
+                            inputs.train.len()
+                        ));
+                        pool.install(|| seeds.par_iter().map(|&seed| train(seed)).collect())
+                    }
+                    None => seeds.iter().map(|&seed| train(seed)).collect(),
+                };
+                for (&seed, out) in seeds.iter().zip(trained) {
+                    let (model, report) = out?;
                     let seed_dir = dir.join(format!("seed-{seed}"));
                     model.save(&seed_dir)?;
                     write_json(&seed_dir.join("report.json"), &report)?;
@@ -191,56 +202,4 @@ pub(crate) fn classifier_stage(
         seconds,
         outcome,
     })
-}
-
-/// `train` of every seed of `seeds` on `workers` threads, each taking the next seed when done;
-/// the results in the order of the seeds.
-fn train_side_by_side<T: Send>(
-    seeds: &[u64],
-    workers: usize,
-    train: impl Fn(u64) -> T + Sync,
-) -> Vec<T> {
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let done: std::sync::Mutex<Vec<(usize, T)>> = std::sync::Mutex::new(Vec::new());
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(&seed) = seeds.get(i) else { break };
-                    let out = train(seed);
-                    done.lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .push((i, out));
-                }
-            });
-        }
-    });
-    let mut done = done.into_inner().unwrap_or_else(|e| e.into_inner());
-    done.sort_by_key(|(i, _)| *i);
-    done.into_iter().map(|(_, t)| t).collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn side_by_side_every_seed_trains_once_and_comes_back_in_order() {
-        let calls = std::sync::Mutex::new(Vec::new());
-        let seeds = [5, 1, 4, 2, 3];
-        for workers in [1, 2, 3, 8] {
-            calls.lock().unwrap().clear();
-            let out = train_side_by_side(&seeds, workers, |seed| {
-                // Uneven work, so that the workers finish out of order.
-                std::thread::sleep(std::time::Duration::from_millis(seed * 3));
-                calls.lock().unwrap().push(seed);
-                seed * 10
-            });
-            assert_eq!(out, vec![50, 10, 40, 20, 30], "{workers} workers");
-            let mut called = calls.lock().unwrap().clone();
-            called.sort();
-            assert_eq!(called, vec![1, 2, 3, 4, 5]);
-        }
-    }
 }

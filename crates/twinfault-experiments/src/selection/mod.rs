@@ -262,7 +262,6 @@ where
         Some(h) => round_runs(ctx.runs, h, 1),
         None => ((0..ctx.runs.len()).collect(), Vec::new()),
     };
-    let rounds = ctx.halving.map_or(0, |h| h.rounds);
     // Per grid point: its diagnoses of the runs `have` (in their order), `None` once dropped.
     let mut diagnosed: Vec<Option<Vec<Diagnosis>>> = vec![None; grid.len()];
     // With halving, one step of the progress bar per grid point and round: its run on that
@@ -278,7 +277,7 @@ where
             format!(", {added} more runs ({} of {})", have.len(), ctx.runs.len())
         }
     };
-    let have_runs = pick(ctx.runs, &have);
+    let mut have_runs = pick(ctx.runs, &have);
     for group in &groups {
         say_group(name, grid, group, &note(&have, have.len()), progress);
         let each = run_group(ctx, bank, group, &have_runs)?;
@@ -306,10 +305,11 @@ where
     };
     fit_gates(&mut diagnosed, &mut gates, &have_runs);
     let mut dropped_rows: Vec<(SelectionRow, Record)> = Vec::new();
-    let mut dropped = vec![false; grid.len()];
-    for round in 1..=rounds {
-        let Some(h) = ctx.halving else { break };
-        let have_runs = pick(ctx.runs, &have);
+    let rounds = ctx
+        .halving
+        .into_iter()
+        .flat_map(|h| (1..=h.rounds).map(move |r| (h, r)));
+    for (h, round) in rounds {
         let mut rows = Vec::new();
         let (records, point_of) =
             Scoring::new(ctx, bank, &have_runs).score_grid(bank, &diagnosed, &mut rows)?;
@@ -318,9 +318,9 @@ where
         let (next, added) = round_runs(ctx.runs, &h, round + 1);
         let added_runs = pick(ctx.runs, &added);
         let added_note = note(&next, added.len());
-        let mut now_dropped = vec![false; grid.len()];
         for group in &groups {
-            if group.iter().any(|&g| dropped[g]) {
+            // Dropped in an earlier round.
+            if group.iter().any(|&g| diagnosed[g].is_none()) {
                 continue;
             }
             if group.iter().all(|&g| hopeless[g]) {
@@ -332,7 +332,7 @@ where
                         have.len(),
                         ctx.runs.len()
                     ));
-                    (now_dropped[g], diagnosed[g]) = (true, None);
+                    diagnosed[g] = None;
                 }
                 continue;
             }
@@ -347,22 +347,21 @@ where
                 diagnosed[g] = Some(in_run_order(early, later, &have, &added));
             }
         }
+        // The rows of this round's points (all still in before it) whose diagnoses it dropped.
         dropped_rows.extend(
             rows.into_iter()
                 .zip(records)
                 .zip(point_of)
-                .filter(|(_, g)| now_dropped[*g])
+                .filter(|(_, g)| diagnosed[*g].is_none())
                 .map(|((mut row, record), _)| {
                     row.dropped = true;
                     (row, record)
                 }),
         );
-        for (d, now) in dropped.iter_mut().zip(now_dropped) {
-            *d |= now;
-        }
         have = next;
-        if round < rounds {
-            fit_gates(&mut diagnosed, &mut gates, &pick(ctx.runs, &have));
+        have_runs = pick(ctx.runs, &have);
+        if round < h.rounds {
+            fit_gates(&mut diagnosed, &mut gates, &have_runs);
         }
     }
     fit_gates(&mut diagnosed, &mut gates, ctx.runs);
