@@ -9,7 +9,7 @@ use common::ServoArm;
 use nalgebra::DMatrix;
 use toy_arm::*;
 use twinfault_filter::{
-    BankConfig, DetectionStatistic, Diagnosis, DynamicsModel, Ekf, FilterError, HoldValue, Mode,
+    BankConfig, DetectionStatistic, Diagnosis, DynamicsModel, FilterError, HoldValue, Mode,
     ObserverBank, OnlineBank, OnsetChoice, OnsetProfile, OnsetSource, ProfiledModel,
     TransitionRequest,
 };
@@ -212,58 +212,6 @@ fn batched_transitions_change_no_bit_of_the_diagnosis() {
     assert!(batched.model().batches > 0, "the bank never batched");
 }
 
-/// `ServoArm` with input `input` replaced by `value` from its `from`-th transition on.
-struct HeldFrom {
-    inner: ServoArm,
-    input: usize,
-    from: usize,
-    value: f64,
-    calls: usize,
-}
-
-impl DynamicsModel for HeldFrom {
-    type Memory = ();
-    fn state_dim(&self) -> usize {
-        3
-    }
-    fn input_dim(&self) -> usize {
-        3
-    }
-    fn measurement_dim(&self) -> usize {
-        2
-    }
-    fn initial_memory(&self) {}
-    fn transition(&mut self, m: &(), x: &[f64], u: &[f64], x_next: &mut [f64]) {
-        let mut held = u.to_vec();
-        if self.calls >= self.from {
-            held[self.input] = self.value;
-        }
-        self.inner.transition(m, x, &held, x_next)
-    }
-    fn transition_jacobian(
-        &mut self,
-        m: &(),
-        x: &[f64],
-        u: &[f64],
-        x_next: &mut [f64],
-        dx: &mut DMatrix<f64>,
-        du: Option<&mut DMatrix<f64>>,
-    ) -> Option<()> {
-        let mut held = u.to_vec();
-        if self.calls >= self.from {
-            held[self.input] = self.value;
-        }
-        self.calls += 1;
-        self.inner.transition_jacobian(m, x, &held, x_next, dx, du)
-    }
-    fn measure(&self, x: &[f64], z: &mut [f64]) {
-        self.inner.measure(x, z)
-    }
-    fn measure_jacobian(&self, x: &[f64], h: &mut DMatrix<f64>) -> bool {
-        self.inner.measure_jacobian(x, h)
-    }
-}
-
 #[test]
 fn stuck_observers_equal_their_own_filter_run_from_the_start() {
     // The bank starts each stuck observer from the nominal observer's estimate at the onset
@@ -277,20 +225,7 @@ fn stuck_observers_equal_their_own_filter_run_from_the_start() {
         let onset = d.onset_estimate.unwrap_or(0);
         late_onsets += usize::from(onset > 0);
         for input in 0..3 {
-            let model = HeldFrom {
-                inner: ServoArm::new(true),
-                input,
-                from: onset,
-                value: t.u[onset.saturating_sub(1)][input],
-                calls: 0,
-            };
-            let mut ekf = Ekf::new(model, &cfg.ekf, &t.x0).unwrap();
-            let sq: Vec<f64> =
-                t.u.iter()
-                    .zip(&t.z)
-                    .map(|(u, z)| ekf.step(u, z).unwrap().squared_norm)
-                    .collect();
-            let rmse = (sq.iter().sum::<f64>() / sq.len() as f64).sqrt();
+            let rmse = held_rmse(&cfg, t, input, onset);
             assert_eq!(
                 rmse.to_bits(),
                 d.rmse[input + 1].to_bits(),

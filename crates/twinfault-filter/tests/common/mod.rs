@@ -256,3 +256,55 @@ impl DynamicsModel for ServoArm {
         true
     }
 }
+
+/// `ServoArm` with input `input` replaced by `value` from its `from`-th transition on.
+pub struct HeldFrom {
+    pub inner: ServoArm,
+    pub input: usize,
+    pub from: usize,
+    pub value: f64,
+    pub calls: usize,
+}
+
+impl DynamicsModel for HeldFrom {
+    type Memory = ();
+    fn state_dim(&self) -> usize {
+        3
+    }
+    fn input_dim(&self) -> usize {
+        3
+    }
+    fn measurement_dim(&self) -> usize {
+        2
+    }
+    fn initial_memory(&self) {}
+    fn transition(&mut self, m: &(), x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        let mut held = u.to_vec();
+        if self.calls >= self.from {
+            held[self.input] = self.value;
+        }
+        self.inner.transition(m, x, &held, x_next)
+    }
+    fn transition_jacobian(
+        &mut self,
+        m: &(),
+        x: &[f64],
+        u: &[f64],
+        x_next: &mut [f64],
+        dx: &mut DMatrix<f64>,
+        du: Option<&mut DMatrix<f64>>,
+    ) -> Option<()> {
+        let mut held = u.to_vec();
+        if self.calls >= self.from {
+            held[self.input] = self.value;
+        }
+        self.calls += 1;
+        self.inner.transition_jacobian(m, x, &held, x_next, dx, du)
+    }
+    fn measure(&self, x: &[f64], z: &mut [f64]) {
+        self.inner.measure(x, z)
+    }
+    fn measure_jacobian(&self, x: &[f64], h: &mut DMatrix<f64>) -> bool {
+        self.inner.measure_jacobian(x, h)
+    }
+}

@@ -6,10 +6,10 @@
 
 use std::sync::OnceLock;
 
-use crate::common::{ServoArm, randn, rng};
+use crate::common::{HeldFrom, ServoArm, randn, rng};
 use rand::RngExt;
 use twinfault_filter::{
-    BankConfig, Calibration, CalibrationConfig, Covariance, Diagnosis, EkfConfig, HoldValue,
+    BankConfig, Calibration, CalibrationConfig, Covariance, Diagnosis, Ekf, EkfConfig, HoldValue,
     JacobianConfig, Mode, ObserverBank, calibrate,
 };
 
@@ -39,7 +39,6 @@ pub struct Trajectory {
 
 pub fn simulate(seed: u64, stuck: Option<usize>) -> Trajectory {
     let mut g = rng(seed);
-    let arm = ServoArm::new(true);
     let base = [0.3, 0.7, 0.6];
     // Two sinusoids per joint, 0.3–1 Hz, 0.15–0.4 rad.
     let mut waves = Vec::new();
@@ -65,8 +64,55 @@ pub fn simulate(seed: u64, stuck: Option<usize>) -> Trajectory {
         }
         u
     };
+    drive(&mut g, command, stuck)
+}
+
+/// Like [`simulate`], with ramp-and-plateau commands as the research group's generator draws
+/// them: every 40 steps each joint ramps linearly to a new target (within ±0.4 rad of its base)
+/// over 10 or 20 steps, then holds it exactly.
+pub fn simulate_ramps(seed: u64, stuck: Option<usize>) -> Trajectory {
+    const MOVEMENT: usize = 40;
+    let mut g = rng(seed);
+    let base = [0.3, 0.7, 0.6];
+    let movements = STEPS.div_ceil(MOVEMENT);
+    // Per joint and movement: the target and the ramp's length.
+    let plan: Vec<Vec<(f64, usize)>> = base
+        .iter()
+        .map(|b| {
+            (0..movements)
+                .map(|_| {
+                    let target = b + g.random_range(-0.4..0.4);
+                    (target, [10, 20][g.random_range(0..2)])
+                })
+                .collect()
+        })
+        .collect();
+    let command = |k: usize| -> [f64; 3] {
+        let (m, i) = (k / MOVEMENT, k % MOVEMENT);
+        let mut u = [0.0; 3];
+        for (j, moves) in plan.iter().enumerate() {
+            let from = if m == 0 { base[j] } else { moves[m - 1].0 };
+            let (to, ramp) = moves[m];
+            u[j] = if i + 1 >= ramp {
+                to
+            } else {
+                from + (to - from) * (i + 1) as f64 / ramp as f64
+            };
+        }
+        u
+    };
+    drive(&mut g, command, stuck)
+}
+
+/// The arm driven by `command` from near its first command, joint `stuck` frozen from `ONSET`.
+fn drive(
+    g: &mut rand::rngs::StdRng,
+    command: impl Fn(usize) -> [f64; 3],
+    stuck: Option<usize>,
+) -> Trajectory {
+    let arm = ServoArm::new(true);
     let mut q = command(0);
-    let x0: Vec<f64> = q.iter().map(|qi| qi + 0.01 * randn(&mut g)).collect();
+    let x0: Vec<f64> = q.iter().map(|qi| qi + 0.01 * randn(g)).collect();
     let mut us = Vec::new();
     let mut zs = Vec::new();
     let mut early_signal = 0.0;
@@ -93,13 +139,10 @@ pub fn simulate(seed: u64, stuck: Option<usize>) -> Trajectory {
             if stuck == Some(j) && k >= ONSET {
                 continue;
             }
-            q[j] += arm.a * (u[j] - q[j]) + SIGMA_W * randn(&mut g);
+            q[j] += arm.a * (u[j] - q[j]) + SIGMA_W * randn(g);
         }
         let p = arm.end_point(&q);
-        zs.push([
-            p[0] + SIGMA_V * randn(&mut g),
-            p[1] + SIGMA_V * randn(&mut g),
-        ]);
+        zs.push([p[0] + SIGMA_V * randn(g), p[1] + SIGMA_V * randn(g)]);
         us.push(u);
     }
     Trajectory {
@@ -110,6 +153,25 @@ pub fn simulate(seed: u64, stuck: Option<usize>) -> Trajectory {
         stuck_angle,
         early_signal,
     }
+}
+
+/// The RMSE of a stand-alone EKF over the whole run with `input` held at the command before
+/// `onset` from `onset` on.
+pub fn held_rmse(cfg: &BankConfig, t: &Trajectory, input: usize, onset: usize) -> f64 {
+    let model = HeldFrom {
+        inner: ServoArm::new(true),
+        input,
+        from: onset,
+        value: t.u[onset.saturating_sub(1)][input],
+        calls: 0,
+    };
+    let mut ekf = Ekf::new(model, &cfg.ekf, &t.x0).unwrap();
+    let sq: Vec<f64> =
+        t.u.iter()
+            .zip(&t.z)
+            .map(|(u, z)| ekf.step(u, z).unwrap().squared_norm)
+            .collect();
+    (sq.iter().sum::<f64>() / sq.len() as f64).sqrt()
 }
 
 pub fn base_config(modes: Vec<Mode>, hold: Vec<HoldValue>) -> BankConfig {

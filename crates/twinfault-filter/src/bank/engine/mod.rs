@@ -21,7 +21,7 @@ use crate::detect::{Detection, ResidualDetector};
 use crate::ekf::EkfCore;
 use crate::error::FilterError;
 use crate::model::{DynamicsModel, ModelDims};
-use crate::modes::{AugmentedScratch, Mode};
+use crate::modes::{AugmentedScratch, HoldValue, Mode};
 
 /// One observer: the EKF of its mode and its per-step records.
 pub(crate) struct Observer<Mem> {
@@ -397,10 +397,10 @@ impl<M: DynamicsModel> Engine<M> {
         if self.movement_start {
             self.movement_starts.push(k);
         }
-        let include = |mode: &Mode| with_stuck || !matches!(mode, Mode::Stuck { .. });
+        let include = |_: usize, mode: &Mode| with_stuck || !matches!(mode, Mode::Stuck { .. });
         self.batch_step(k, u, u_prev, include);
         for i in 0..self.obs.len() {
-            if include(&self.obs[i].mode) {
+            if include(i, &self.obs[i].mode) {
                 self.step_observer(i, k, u, z, u_prev);
             }
         }
@@ -456,16 +456,33 @@ impl<M: DynamicsModel> Engine<M> {
         upto: usize,
         sample: impl Fn(usize) -> (&'a [f64], &'a [f64]),
     ) {
-        let is_stuck = |mode: &Mode| matches!(mode, Mode::Stuck { .. });
+        self.run_stuck_where(onset, |_| true, upto, sample);
+    }
+
+    /// [`run_stuck`](Self::run_stuck) for the plain stuck observers that `active` picks; the
+    /// others stay unstarted. Each starts from the nominal observer's kept estimate at the
+    /// step [`stuck_start`](Self::stuck_start) gives, where it first computes something else.
+    pub(crate) fn run_stuck_where<'a>(
+        &mut self,
+        onset: impl Fn(usize) -> usize,
+        active: impl Fn(usize) -> bool,
+        upto: usize,
+        sample: impl Fn(usize) -> (&'a [f64], &'a [f64]),
+    ) {
+        let due = |i: usize, mode: &Mode| matches!(mode, Mode::Stuck { .. }) && active(i);
         let mut start = upto + 1;
         for i in 0..self.obs.len() {
-            if !is_stuck(&self.obs[i].mode) {
+            if !due(i, &self.obs[i].mode) {
                 continue;
             }
             let onset = onset(i);
             self.obs[i].onset = onset;
             if self.obs[i].sq.is_empty() {
-                self.start_from_nominal(i, onset.min(upto + 1));
+                let (from, hold) = self.stuck_start(i, onset, upto, &sample);
+                self.start_from_nominal(i, from);
+                if hold.is_some() {
+                    self.obs[i].hold = hold;
+                }
             }
             start = start.min(self.obs[i].sq.len());
         }
@@ -473,13 +490,43 @@ impl<M: DynamicsModel> Engine<M> {
         for k in start..=upto {
             let (u, z) = sample(k);
             let (u_prev, _) = sample(k.saturating_sub(1));
-            self.batch_step(k, u, u_prev, is_stuck);
+            self.batch_step(k, u, u_prev, due);
             for i in 0..self.obs.len() {
-                if is_stuck(&self.obs[i].mode) && self.obs[i].sq.len() == k {
+                if due(i, &self.obs[i].mode) && self.obs[i].sq.len() == k {
                     self.step_observer(i, k, u, z, u_prev);
                 }
             }
         }
+    }
+
+    /// The step from which plain stuck observer `i`, holding its input from `onset`, has to be
+    /// computed, and the value it holds when that is known here: a stuck observer that holds the
+    /// command computes exactly what the nominal one does as long as the command equals the held
+    /// value (bit for bit), so it starts where the command first differs (at the latest at
+    /// `upto`, so that its last step is its own). Its onset otherwise (an estimated held value,
+    /// or a nominal observer that failed, whose kept estimates stop there).
+    pub(crate) fn stuck_start<'a>(
+        &self,
+        i: usize,
+        onset: usize,
+        upto: usize,
+        sample: &impl Fn(usize) -> (&'a [f64], &'a [f64]),
+    ) -> (usize, Option<f64>) {
+        let o = &self.obs[i];
+        let unchanged = (onset.min(upto + 1), None);
+        let Mode::Stuck { input } = o.mode else {
+            return unchanged;
+        };
+        let held_command =
+            self.cfg.hold[input] == HoldValue::Command && o.core.dims().0 == self.x0.len();
+        if !held_command || onset > upto || self.obs[self.cfg.nominal].diverged.is_some() {
+            return unchanged;
+        }
+        let hold = sample(onset.saturating_sub(1)).0[input];
+        let from = (onset..upto)
+            .find(|&k| sample(k).0[input].to_bits() != hold.to_bits())
+            .unwrap_or(upto);
+        (from, Some(hold))
     }
 
     /// Whether the plain stuck observers have been started.

@@ -3,7 +3,7 @@
 //! estimate, and each profile asked for then installs, per observer, the records of the
 //! candidate its score ranks best among that profile's candidates.
 
-use super::Engine;
+use super::{Engine, Observer};
 use crate::bank::OnsetProfile;
 use crate::bank::diagnosis::nan_as_inf;
 use crate::error::FilterError;
@@ -33,6 +33,11 @@ impl<M: DynamicsModel> Engine<M> {
     /// `onsets[i] + δ` (clamped to the trajectory) for each `δ` of `offsets`, and returns per
     /// observer (indexed like the observers; empty for the others) its candidates in the order
     /// of `offsets`. Leaves the stuck observers restarted.
+    ///
+    /// A candidate that would start where an earlier one of the same observer started, holding
+    /// the same value (onsets on one plateau of the held command), computes exactly what that
+    /// one did ([`stuck_start`](Self::stuck_start)), so it takes its records instead of being
+    /// run again.
     pub(crate) fn run_candidates<'a>(
         &mut self,
         onsets: &[usize],
@@ -41,16 +46,40 @@ impl<M: DynamicsModel> Engine<M> {
         sample: impl Fn(usize) -> (&'a [f64], &'a [f64]) + Copy,
     ) -> Result<Vec<Vec<Candidate>>, FilterError> {
         let mut out: Vec<Vec<Candidate>> = vec![Vec::new(); self.obs.len()];
+        // Per observer, the start, held value and index of each candidate run so far.
+        let mut runs: Vec<Vec<(usize, u64, usize)>> = vec![Vec::new(); self.obs.len()];
         let last = steps.saturating_sub(1);
+        let is_stuck = |o: &Observer<M::Memory>| matches!(o.mode, Mode::Stuck { .. });
         for &d in offsets {
-            self.run_stuck(
-                |i| onsets[i].saturating_add_signed(d).min(last),
-                last,
-                sample,
-            );
+            let onset = |i: usize| onsets[i].saturating_add_signed(d).min(last);
+            let earlier_run: Vec<Option<usize>> = (0..self.obs.len())
+                .map(|i| {
+                    if !is_stuck(&self.obs[i]) {
+                        return None;
+                    }
+                    let (from, hold) = self.stuck_start(i, onset(i), last, &sample);
+                    let hold = hold?.to_bits();
+                    let earlier = runs[i].iter().find(|r| (r.0, r.1) == (from, hold));
+                    match earlier {
+                        Some(&(_, _, j)) => Some(j),
+                        None => {
+                            runs[i].push((from, hold, out[i].len()));
+                            None
+                        }
+                    }
+                })
+                .collect();
+            self.run_stuck_where(onset, |i| earlier_run[i].is_none(), last, sample);
             let score = &self.cfg.raw.score;
-            for (o, cands) in self.obs.iter_mut().zip(&mut out) {
+            for (i, (o, cands)) in self.obs.iter_mut().zip(&mut out).enumerate() {
                 if !matches!(o.mode, Mode::Stuck { .. }) {
+                    continue;
+                }
+                if let Some(j) = earlier_run[i] {
+                    let mut c = cands[j].clone();
+                    c.offset = d;
+                    c.onset = onset(i);
+                    cands.push(c);
                     continue;
                 }
                 cands.push(Candidate {

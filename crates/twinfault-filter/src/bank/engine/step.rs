@@ -91,18 +91,26 @@ impl<M: DynamicsModel> Engine<M> {
         k: usize,
         u: &[f64],
         u_prev: &[f64],
-        include: impl Fn(&Mode) -> bool,
+        include: impl Fn(usize, &Mode) -> bool,
     ) {
         if !self.batching {
             return;
         }
-        let due =
-            |o: &Observer<M::Memory>| include(&o.mode) && o.sq.len() == k && o.diverged.is_none();
-        if self.obs.iter().filter(|o| due(o)).count() < 2 {
+        let due = |i: usize, o: &Observer<M::Memory>| {
+            include(i, &o.mode) && o.sq.len() == k && o.diverged.is_none()
+        };
+        if self
+            .obs
+            .iter()
+            .enumerate()
+            .filter(|(i, o)| due(*i, o))
+            .count()
+            < 2
+        {
             return;
         }
         for i in 0..self.obs.len() {
-            if !due(&self.obs[i]) {
+            if !due(i, &self.obs[i]) {
                 continue;
             }
             let adapter = self.adapter(i, k, u, u_prev);
