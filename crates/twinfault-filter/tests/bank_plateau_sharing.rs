@@ -11,7 +11,7 @@ mod toy_arm;
 use common::ServoArm;
 use toy_arm::*;
 use twinfault_filter::{
-    BankConfig, DetectionStatistic, HoldValue, ObserverBank, OnsetProfile, OnsetSource,
+    BankConfig, DetectionStatistic, HoldValue, ObserverBank, OnlineBank, OnsetProfile, OnsetSource,
     ProfiledModel,
 };
 
@@ -122,4 +122,43 @@ fn candidate_onsets_on_one_plateau_share_one_run() {
     }
     assert!(shared > 10, "too few candidates shared a run: {shared}");
     assert_eq!(bank.model().profile().jacobians, expected);
+}
+
+#[test]
+fn the_online_bank_starts_its_stuck_observers_late_as_the_batch_bank_does() {
+    // Onsets from the detector's alarms: the online bank starts its stuck observers at the
+    // alarm, through the step it has seen, and goes on with them step by step.
+    let mut cfg = calibrated(base_config(
+        BankConfig::standard_modes(3),
+        vec![HoldValue::Command; 3],
+    ));
+    cfg.trace = true;
+    let mut batch = ObserverBank::new(ServoArm::new(true), &cfg).unwrap();
+    let mut online = OnlineBank::new(ServoArm::new(true), &cfg).unwrap();
+    let (mut detected, mut on_plateau) = (0, 0);
+    for t in &runs() {
+        let d = batch.diagnose(&t.x0, &t.u, &t.z).unwrap();
+        online.start(&t.x0).unwrap();
+        for (u, z) in t.u.iter().zip(&t.z) {
+            online.push(u, z).unwrap();
+        }
+        assert!(online.finish().unwrap() == d, "online and batch differ");
+        let Some(onset) = d.onset_estimate else {
+            continue;
+        };
+        detected += 1;
+        for input in 0..3 {
+            let rmse = held_rmse(&cfg, t, input, onset);
+            assert_eq!(
+                rmse.to_bits(),
+                d.rmse[input + 1].to_bits(),
+                "stuck[{input}]"
+            );
+            on_plateau += usize::from(first_difference(t, input, onset).0 > onset);
+        }
+    }
+    assert!(
+        detected > 5 && on_plateau > 3,
+        "{detected} alarms, {on_plateau} on a plateau"
+    );
 }
