@@ -3,9 +3,10 @@
 //! One EKF per [`Mode`], all sharing one [`DynamicsModel`]. The nominal observer runs first and
 //! feeds the [`ResidualDetector`](crate::ResidualDetector): a detection gives the onset estimate
 //! `τ`, and every [`Mode::Stuck`] observer runs the trajectory with its input held from `τ` on
-//! (before `τ` it is bit-for-bit the nominal observer, so it starts from the nominal observer's
-//! kept estimate at `τ` instead of recomputing those steps; with
-//! [`AugmentedConfig::estimate_held_value`] it also estimates the held value from `τ` on).
+//! (before `τ` it is bit-for-bit the nominal observer, and so after `τ` while the command equals
+//! the held value, so it starts from the nominal observer's kept estimate where the command first
+//! differs instead of recomputing those steps; with [`AugmentedConfig::estimate_held_value`] it
+//! starts at `τ` and also estimates the held value from `τ` on).
 //! [`Mode::StuckAugmented`] observers estimate the stuck value as an extra state from the first
 //! step and need no onset. Each observer's residual RMSE is `sqrt(mean_k ‖z_k − h(x̂_{k|k-1})‖²)`
 //! over the whole trajectory (innovations, so that a wrong mode cannot hide behind the

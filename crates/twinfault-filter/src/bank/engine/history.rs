@@ -1,6 +1,6 @@
-//! The nominal observer's kept estimates: before its onset a plain stuck observer computes exactly
-//! what the nominal one did, so it starts from the nominal estimate at its onset instead of
-//! recomputing the steps before.
+//! The nominal observer's kept estimates: before its onset (and after it, while the command equals
+//! its held value) a plain stuck observer computes exactly what the nominal one did, so it starts
+//! from the nominal estimate there instead of recomputing the steps before.
 
 use super::Engine;
 use crate::ekf::EkfCore;
@@ -50,8 +50,9 @@ impl<Mem: Clone> NominalHistory<Mem> {
 
 impl<M: DynamicsModel> Engine<M> {
     /// Gives a not-yet-started stuck observer the nominal observer's records and estimate of
-    /// steps `0..onset`: before its onset it computes exactly what the nominal one did.
-    pub(super) fn start_from_nominal(&mut self, i: usize, onset: usize) {
+    /// steps `0..from`, which it would compute exactly as the nominal one did (its onset, or
+    /// where the command first leaves its held value: [`stuck_start`](Self::stuck_start)).
+    pub(super) fn start_from_nominal(&mut self, i: usize, from: usize) {
         let nominal = self.cfg.nominal;
         let (done, diverged, failure) = {
             let nom = &self.obs[nominal];
@@ -59,8 +60,8 @@ impl<M: DynamicsModel> Engine<M> {
         };
         // Steps the history can replace: those the nominal observer has run and kept.
         let shared = match diverged {
-            Some(d) if d < onset => onset.min(done),
-            _ => onset.min(self.history.len),
+            Some(d) if d < from => from.min(done),
+            _ => from.min(self.history.len),
         };
         if shared == 0 {
             return;
@@ -81,7 +82,7 @@ impl<M: DynamicsModel> Engine<M> {
             if dim == n {
                 o.trace_x.extend_from_slice(&nom.trace_x[..shared * n]);
             } else {
-                // An estimated held value has no `θ` before the onset.
+                // An estimated held value has no `θ` before the from.
                 for row in nom.trace_x[..shared * n].chunks_exact(n) {
                     o.trace_x.extend_from_slice(row);
                     o.trace_x.extend(std::iter::repeat_n(f64::NAN, dim - n));
@@ -103,7 +104,7 @@ impl<M: DynamicsModel> Engine<M> {
                     shared,
                 );
                 if dim > n {
-                    // `θ` (set to the held value at the onset) starts with its prior variance.
+                    // `θ` (set to the held value at the from) starts with its prior variance.
                     let variance = self.cfg.raw.augmented.initial_variance;
                     o.core.restart_component(n, 0.0, variance);
                 }

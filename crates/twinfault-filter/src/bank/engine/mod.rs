@@ -158,7 +158,8 @@ pub(crate) struct Engine<M: DynamicsModel> {
     rec_dx: DMatrix<f64>,
     /// The nominal observer's estimates after each step (`x̂`, `P`, memory), kept when the bank
     /// has plain stuck observers: before its onset a stuck observer is the nominal one, so it
-    /// starts from here at its onset instead of recomputing the steps before.
+    /// starts from here (see [`stuck_start`](Self::stuck_start)) instead of recomputing the
+    /// steps before.
     history: NominalHistory<M::Memory>,
     /// The nominal observer's `tr S` at each step fed to the detector (for a replay).
     trace_s_fed: Vec<f64>,
