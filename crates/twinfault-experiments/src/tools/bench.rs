@@ -317,6 +317,19 @@ impl fmt::Display for BankBench {
         )?;
         let what = "the surrogate step + Jacobian";
         self.model_share(f, what, &s.model, surrogate_s)?;
+        // What a trajectory's time is made of: observer steps, each a model call and a filter
+        // step (the onset profile's candidates included).
+        let steps = s.model.jacobian_steps();
+        if steps > 0 {
+            let per_trajectory = steps as f64 / self.trajectories as f64;
+            writeln!(
+                f,
+                "  {per_trajectory:.0} observer steps per trajectory: {:.2} µs each, {:.2} µs of \
+                 them in the surrogate's step + Jacobian",
+                surrogate_s / per_trajectory * 1e6,
+                s.model.seconds / steps as f64 * 1e6
+            )?;
+        }
         let Some(p) = &self.physics else {
             return Ok(());
         };
@@ -343,5 +356,58 @@ impl fmt::Display for BankBench {
              the filters around the surrogate could give)",
             physics_s / surrogate_model_s
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn timing(observers: usize, seconds: f64, model: ModelProfile) -> BankTiming {
+        BankTiming {
+            observers,
+            onset_observers: None,
+            seconds: (seconds, seconds, seconds),
+            model,
+        }
+    }
+
+    #[test]
+    fn the_report_breaks_a_trajectory_into_observer_steps() {
+        // Two trajectories, 20 000 observer steps (2000 single calls and 4500 batches of 4):
+        // 10 000 per trajectory, 5 µs each at 50 ms per trajectory, 2 µs of them the model's.
+        let surrogate = ModelProfile {
+            jacobians: 2000,
+            batches: 4500,
+            batched_requests: 18_000,
+            seconds: 0.04,
+            ..ModelProfile::default()
+        };
+        let physics = ModelProfile {
+            transitions: 60_000,
+            seconds: 0.8,
+            ..ModelProfile::default()
+        };
+        let bench = BankBench {
+            rounds: 3,
+            trajectories: 2,
+            surrogate: BankTiming {
+                onset_observers: Some(4),
+                ..timing(5, 0.05, surrogate)
+            },
+            physics: Some(timing(5, 0.5, physics)),
+        };
+        let text = bench.to_string();
+        assert!(text.contains("surrogate bank (5 observers and 4 onset observers): 50.00 ms"));
+        assert!(
+            text.contains(
+                "10000 observer steps per trajectory: 5.00 µs each, 2.00 µs of them in the \
+                 surrogate's step + Jacobian"
+            ),
+            "{text}"
+        );
+        assert!(text.contains("ratio physics / surrogate: 10x"), "{text}");
+        // The physics bank's finite differences are no observer steps of the surrogate kind.
+        assert_eq!(text.matches("observer steps").count(), 1);
     }
 }
