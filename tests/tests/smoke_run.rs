@@ -369,6 +369,34 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
             .collect();
         assert_eq!(diagnosed, evaluated, "{method}");
     }
+
+    // bench-bank times the saved banks on the real runs and says what a trajectory's time is
+    // made of.
+    let bench = twinfault_experiments::tools::bench::bench_bank(
+        &twinfault_experiments::tools::bench::BankBenchOptions {
+            config: Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/smoke.toml"),
+            runs_dir: opts.runs_dir.clone(),
+            trajectories: 2,
+            rounds: 1,
+        },
+    )
+    .unwrap();
+    assert_eq!(bench.trajectories, 2);
+    let s = &bench.surrogate;
+    assert!(s.seconds.0 > 0.0 && s.seconds.0.is_finite());
+    // Every step of a 1000-step run is at least the nominal observer's, each a model call.
+    let steps = s.model.jacobian_steps() as f64 / 2.0;
+    assert!(steps >= 1000.0, "{steps} observer steps per trajectory");
+    let physics = bench
+        .physics
+        .as_ref()
+        .expect("smoke.toml has a physics bank");
+    assert!(physics.model.transitions > 0);
+    let text = bench.to_string();
+    assert!(
+        text.contains(&format!("{steps:.0} observer steps per trajectory")),
+        "{text}"
+    );
 }
 
 /// Successive halving over two rounds, end to end: smoke.toml's calibration split (2 runs per
