@@ -8,10 +8,9 @@
 //! seeds train side by side, one per core; each seed's model is the one it trains alone.
 
 use std::collections::BTreeMap;
-
-use rayon::prelude::*;
 use std::time::Instant;
 
+use rayon::prelude::*;
 use twinfault_data::{GlitchPolicy, Trajectory};
 use twinfault_learn::surrogate::Trainer;
 use twinfault_learn::{Classifier, ClassifierConfig, train_classifier};

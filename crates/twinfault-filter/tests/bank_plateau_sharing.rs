@@ -63,13 +63,8 @@ fn stuck_observers_start_where_the_command_leaves_their_held_value() {
         // The nominal observer and the three onset observers run through the whole trajectory.
         expected += 4 * STEPS as u64;
         unshared += 4 * STEPS as u64;
+        assert_stuck_rmses_alone(&cfg, t, &d, onset);
         for input in 0..3 {
-            let rmse = held_rmse(&cfg, t, input, onset);
-            assert_eq!(
-                rmse.to_bits(),
-                d.rmse[input + 1].to_bits(),
-                "stuck[{input}]"
-            );
             let (from, _) = first_difference(t, input, onset);
             on_plateau += usize::from(from > onset);
             expected += (STEPS - from) as u64;
@@ -147,13 +142,8 @@ fn the_online_bank_starts_its_stuck_observers_late_as_the_batch_bank_does() {
             continue;
         };
         detected += 1;
+        assert_stuck_rmses_alone(&cfg, t, &d, onset);
         for input in 0..3 {
-            let rmse = held_rmse(&cfg, t, input, onset);
-            assert_eq!(
-                rmse.to_bits(),
-                d.rmse[input + 1].to_bits(),
-                "stuck[{input}]"
-            );
             on_plateau += usize::from(first_difference(t, input, onset).0 > onset);
         }
     }

@@ -224,14 +224,8 @@ fn stuck_observers_equal_their_own_filter_run_from_the_start() {
         let d = bank.diagnose(&t.x0, &t.u, &t.z).unwrap();
         let onset = d.onset_estimate.unwrap_or(0);
         late_onsets += usize::from(onset > 0);
+        assert_stuck_rmses_alone(&cfg, t, &d, onset);
         for input in 0..3 {
-            let rmse = held_rmse(&cfg, t, input, onset);
-            assert_eq!(
-                rmse.to_bits(),
-                d.rmse[input + 1].to_bits(),
-                "stuck[{input}], onset {onset}: {rmse} vs {}",
-                d.rmse[input + 1]
-            );
             assert_eq!(
                 d.hold_values[input + 1],
                 Some(t.u[onset.saturating_sub(1)][input])

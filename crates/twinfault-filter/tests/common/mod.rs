@@ -266,6 +266,17 @@ pub struct HeldFrom {
     pub calls: usize,
 }
 
+impl HeldFrom {
+    /// `u` with the held input from the `from`-th transition on.
+    fn held(&self, u: &[f64]) -> Vec<f64> {
+        let mut held = u.to_vec();
+        if self.calls >= self.from {
+            held[self.input] = self.value;
+        }
+        held
+    }
+}
+
 impl DynamicsModel for HeldFrom {
     type Memory = ();
     fn state_dim(&self) -> usize {
@@ -279,10 +290,7 @@ impl DynamicsModel for HeldFrom {
     }
     fn initial_memory(&self) {}
     fn transition(&mut self, m: &(), x: &[f64], u: &[f64], x_next: &mut [f64]) {
-        let mut held = u.to_vec();
-        if self.calls >= self.from {
-            held[self.input] = self.value;
-        }
+        let held = self.held(u);
         self.inner.transition(m, x, &held, x_next)
     }
     fn transition_jacobian(
@@ -294,10 +302,7 @@ impl DynamicsModel for HeldFrom {
         dx: &mut DMatrix<f64>,
         du: Option<&mut DMatrix<f64>>,
     ) -> Option<()> {
-        let mut held = u.to_vec();
-        if self.calls >= self.from {
-            held[self.input] = self.value;
-        }
+        let held = self.held(u);
         self.calls += 1;
         self.inner.transition_jacobian(m, x, &held, x_next, dx, du)
     }

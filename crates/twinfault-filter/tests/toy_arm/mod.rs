@@ -174,6 +174,20 @@ pub fn held_rmse(cfg: &BankConfig, t: &Trajectory, input: usize, onset: usize) -
     (sq.iter().sum::<f64>() / sq.len() as f64).sqrt()
 }
 
+/// Asserts that each of the 3 stuck observers of `d` (modes 1..=3) has, to the bit, the RMSE of
+/// a stand-alone EKF holding its input from `onset` ([`held_rmse`]).
+pub fn assert_stuck_rmses_alone(cfg: &BankConfig, t: &Trajectory, d: &Diagnosis, onset: usize) {
+    for input in 0..3 {
+        let rmse = held_rmse(cfg, t, input, onset);
+        assert_eq!(
+            rmse.to_bits(),
+            d.rmse[input + 1].to_bits(),
+            "stuck[{input}], onset {onset}: {rmse} vs {}",
+            d.rmse[input + 1]
+        );
+    }
+}
+
 pub fn base_config(modes: Vec<Mode>, hold: Vec<HoldValue>) -> BankConfig {
     BankConfig {
         ekf: EkfConfig {

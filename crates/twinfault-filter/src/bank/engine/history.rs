@@ -82,7 +82,7 @@ impl<M: DynamicsModel> Engine<M> {
             if dim == n {
                 o.trace_x.extend_from_slice(&nom.trace_x[..shared * n]);
             } else {
-                // An estimated held value has no `θ` before the from.
+                // An estimated held value has no `θ` before the onset (where it starts).
                 for row in nom.trace_x[..shared * n].chunks_exact(n) {
                     o.trace_x.extend_from_slice(row);
                     o.trace_x.extend(std::iter::repeat_n(f64::NAN, dim - n));
@@ -104,7 +104,7 @@ impl<M: DynamicsModel> Engine<M> {
                     shared,
                 );
                 if dim > n {
-                    // `θ` (set to the held value at the from) starts with its prior variance.
+                    // `θ` (set to the held value at the onset) starts with its prior variance.
                     let variance = self.cfg.raw.augmented.initial_variance;
                     o.core.restart_component(n, 0.0, variance);
                 }

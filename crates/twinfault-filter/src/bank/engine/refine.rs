@@ -3,7 +3,7 @@
 //! estimate, and each profile asked for then installs, per observer, the records of the
 //! candidate its score ranks best among that profile's candidates.
 
-use super::{Engine, Observer};
+use super::Engine;
 use crate::bank::OnsetProfile;
 use crate::bank::diagnosis::nan_as_inf;
 use crate::error::FilterError;
@@ -49,12 +49,11 @@ impl<M: DynamicsModel> Engine<M> {
         // Per observer, the start, held value and index of each candidate run so far.
         let mut runs: Vec<Vec<(usize, u64, usize)>> = vec![Vec::new(); self.obs.len()];
         let last = steps.saturating_sub(1);
-        let is_stuck = |o: &Observer<M::Memory>| matches!(o.mode, Mode::Stuck { .. });
         for &d in offsets {
             let onset = |i: usize| onsets[i].saturating_add_signed(d).min(last);
             let earlier_run: Vec<Option<usize>> = (0..self.obs.len())
                 .map(|i| {
-                    if !is_stuck(&self.obs[i]) {
+                    if !matches!(self.obs[i].mode, Mode::Stuck { .. }) {
                         return None;
                     }
                     let (from, hold) = self.stuck_start(i, onset(i), last, &sample);
