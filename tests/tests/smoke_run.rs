@@ -370,6 +370,72 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
         assert_eq!(diagnosed, evaluated, "{method}");
     }
 
+    // Traced trajectories: their observers step by step, with the diagnosis they had untraced.
+    use twinfault_experiments::tools::diagnose::{TraceRequest, run as diagnose_run};
+    let ids: Vec<u32> = {
+        let (_, rows) = twinfault_experiments::diagnose::diagnose(
+            &summary.models,
+            &cache_ds,
+            BankChoice::Standard,
+        )
+        .unwrap();
+        vec![rows[7].trajectory, rows[0].trajectory]
+    };
+    let request = TraceRequest {
+        ids: ids.clone(),
+        dir: tmp.path().join("traced"),
+    };
+    let done = diagnose_run(
+        &summary.models,
+        &cache_ds,
+        BankChoice::Standard,
+        None,
+        Some(&request),
+    )
+    .unwrap();
+    assert!(done.to_string().contains("2 trajectories traced"), "{done}");
+    let traces: twinfault_experiments::results::Traces =
+        serde_json::from_str(&std::fs::read_to_string(request.dir.join("traces.json")).unwrap())
+            .unwrap();
+    let traced: Vec<u32> = traces.observers.iter().map(|t| t.trajectory).collect();
+    assert_eq!(traced, ids, "in the order asked for");
+    for t in &traces.observers {
+        let row = done
+            .rows
+            .iter()
+            .find(|r| r.trajectory == t.trajectory)
+            .unwrap();
+        assert_eq!(t.rmse, row.rmse, "tracing changes no score");
+        assert_eq!(t.predicted_label, row.predicted_label);
+        assert_eq!(t.observers.len(), 5);
+        for p in &t.predicted {
+            assert_eq!(p.len(), t.t.len());
+            assert!(p.iter().all(|z| z.iter().all(|v| v.is_finite())));
+        }
+    }
+    let figures = twinfault_plot::plot_observer_traces(&request.dir).unwrap();
+    assert_eq!(figures.len(), 2);
+    assert!(figures.iter().all(|f| f.exists()));
+    // An id the dataset lacks is refused before anything is written.
+    let missing = TraceRequest {
+        ids: vec![ids[0], 999_999],
+        dir: tmp.path().join("traced_missing"),
+    };
+    let err = diagnose_run(
+        &summary.models,
+        &cache_ds,
+        BankChoice::Standard,
+        None,
+        Some(&missing),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("999999") && err.contains(&cache_ds.display().to_string()),
+        "{err}"
+    );
+    assert!(!missing.dir.exists());
+
     // bench-bank times the saved banks on the real runs and says what a trajectory's time is
     // made of.
     let bench = twinfault_experiments::tools::bench::bench_bank(

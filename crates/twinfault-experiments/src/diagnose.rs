@@ -4,11 +4,13 @@ use std::path::Path;
 
 use twinfault_data::{Dataset, Trajectory};
 use twinfault_learn::Surrogate;
-use twinfault_results::csv_text;
+use twinfault_results::{ObserverTrace, csv_text};
 
 use crate::artifacts::{BANK_FILE, BankModels, SURROGATE_DIR};
 use crate::error::ExperimentError;
-use crate::evaluate::{SurrogateInput, UNDECIDED, mode_label, numerical_flag, run_bank};
+use crate::evaluate::{
+    SurrogateInput, UNDECIDED, mode_label, numerical_flag, observer_trace, run_bank,
+};
 use crate::models::SurrogateModel;
 
 /// One row of the diagnosis table.
@@ -35,8 +37,8 @@ pub struct DiagnosisRow {
 /// Which of the trained surrogate banks diagnoses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BankChoice {
-    /// The most accurate bank of the committed results (README): the augmented bank when the
-    /// models have one, else the paper's.
+    /// The augmented bank when the models have one (the faster one, with no onset estimate),
+    /// else the paper's. Which is more accurate depends on the experiment (README's tables).
     #[default]
     Recommended,
     /// The paper's bank: stuck observers holding the motor's last command from the onset
@@ -53,6 +55,31 @@ pub fn diagnose(
     dataset: &Path,
     choice: BankChoice,
 ) -> Result<(Vec<String>, Vec<DiagnosisRow>), ExperimentError> {
+    let diagnosis = diagnose_traced(models, dataset, choice, &[])?;
+    Ok((diagnosis.observers, diagnosis.rows))
+}
+
+/// What [`diagnose_traced`] found.
+#[derive(Debug, Clone)]
+pub struct TracedDiagnosis {
+    /// Observer names (label names of their modes), in the bank's order.
+    pub observers: Vec<String>,
+    /// One row per trajectory of the dataset.
+    pub rows: Vec<DiagnosisRow>,
+    /// Per traced trajectory (in the order asked for), every observer's one-step prediction of
+    /// the end effector against the observed one; their set is the dataset folder's name.
+    pub traces: Vec<ObserverTrace>,
+}
+
+/// [`diagnose`], with the observers of the trajectories `trace` (by id) traced step by step:
+/// each traced trajectory runs again with tracing on, and its diagnosis is the same as without.
+/// An id the dataset lacks is an error before anything runs.
+pub fn diagnose_traced(
+    models: &Path,
+    dataset: &Path,
+    choice: BankChoice,
+    trace: &[u32],
+) -> Result<TracedDiagnosis, ExperimentError> {
     let bank_file = models.join(BANK_FILE);
     let bank: BankModels = crate::results::read_json(&bank_file)?;
     let config = match choice {
@@ -81,8 +108,24 @@ pub fn diagnose(
             ),
         });
     }
-    let model = SurrogateModel::new(surrogate.to_step::<f32>());
     let refs: Vec<&Trajectory> = data.trajectories.iter().collect();
+    let traced = trace
+        .iter()
+        .map(|&id| {
+            refs.iter()
+                .copied()
+                .find(|t| t.id == id)
+                .ok_or_else(|| ExperimentError::Format {
+                    path: dataset.to_path_buf(),
+                    problem: format!(
+                        "has no trajectory {id} to trace (its {} trajectories have ids {})",
+                        refs.len(),
+                        id_span(&refs)
+                    ),
+                })
+        })
+        .collect::<Result<Vec<&Trajectory>, _>>()?;
+    let model = SurrogateModel::new(surrogate.to_step::<f32>());
     let verdicts = run_bank(
         &model,
         &SurrogateInput { diagnosed: m },
@@ -125,7 +168,45 @@ pub fn diagnose(
             }
         })
         .collect();
-    Ok((observers, rows))
+    let mut traced_cfg = config.clone();
+    traced_cfg.trace = true;
+    let set = dataset.file_name().map_or_else(
+        || "dataset".to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let verdicts = run_bank(
+        &model,
+        &SurrogateInput { diagnosed: m },
+        &traced_cfg,
+        m,
+        &traced,
+        &|| {},
+    )?;
+    let traces = traced
+        .iter()
+        .zip(&verdicts)
+        .filter_map(|(tr, v)| observer_trace(&set, tr, v, m, &name))
+        .collect();
+    Ok(TracedDiagnosis {
+        observers,
+        rows,
+        traces,
+    })
+}
+
+/// The ids of `trajectories` as `a–b` (or a count of distinct ids when they are not one range).
+fn id_span(trajectories: &[&Trajectory]) -> String {
+    let (Some(lo), Some(hi)) = (
+        trajectories.iter().map(|t| t.id).min(),
+        trajectories.iter().map(|t| t.id).max(),
+    ) else {
+        return "none".into();
+    };
+    if (hi - lo) as usize + 1 == trajectories.len() {
+        format!("{lo}–{hi}")
+    } else {
+        format!("from {lo} to {hi}, not all in between")
+    }
 }
 
 /// The diagnosis table as CSV.

@@ -22,4 +22,4 @@ mod timeseries;
 
 pub use dataset::plot_dataset;
 pub use error::PlotError;
-pub use results::{plot_fidelity, plot_results};
+pub use results::{plot_fidelity, plot_observer_traces, plot_results};

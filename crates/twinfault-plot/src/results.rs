@@ -173,6 +173,23 @@ fn fidelity_figures(out: &Path, f: &Fidelity) -> Result<Vec<PathBuf>, PlotError>
     Ok(written)
 }
 
+/// The figures of a `twinfault diagnose --trace` folder (`traces.json` with observer traces, no
+/// `metrics.json`): one `observers_<set>_<trajectory>.png` per trace in `dir/figures/`.
+pub fn plot_observer_traces(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    let Some(traces) = read_traces(dir)? else {
+        return Err(PlotError::Missing {
+            path: dir.join(files::TRACES),
+            needed_for: "the observer figures",
+        });
+    };
+    let out = dir.join(files::FIGURES);
+    let mut written = Vec::new();
+    for o in &traces.observers {
+        written.extend(series::observers(&out, o)?);
+    }
+    Ok(written)
+}
+
 /// The figures of a fidelity measurement alone (`twinfault fidelity`'s folder: `traces.json`
 /// with its `fidelity`, no `metrics.json`): `fidelity.png` and `sag.png`. Nothing when the
 /// traces hold no fidelity.

@@ -154,11 +154,20 @@ pub(crate) enum Command {
         /// Write the table to this CSV file instead of the terminal.
         #[arg(long)]
         out: Option<PathBuf>,
-        /// The bank: `augmented` (stuck angle as a filter state; the most accurate in the README's
-        /// results, the default when the models have it) or `standard` (the paper's: stuck
-        /// observers holding the last command from an onset estimate).
+        /// The bank: `augmented` (stuck angle as a filter state, no onset estimate; about 3x
+        /// faster; the default when the models have it) or `standard` (the paper's: stuck
+        /// observers holding the last command from an onset estimate). Which is more accurate
+        /// depends on the experiment: the README's results table has both.
         #[arg(long, value_enum)]
         bank: Option<BankArg>,
+        /// Trace the observers of these trajectories (ids, comma-separated): every observer's
+        /// one-step prediction against the observed end effector, step by step, saved as
+        /// `traces.json` in `--trace-dir` with one figure per trajectory in its `figures/`.
+        #[arg(long, value_delimiter = ',', requires = "trace_dir")]
+        trace: Vec<u32>,
+        /// The folder for `--trace`'s traces and figures.
+        #[arg(long, requires = "trace")]
+        trace_dir: Option<PathBuf>,
     },
     /// Compare two results directories method by method on the same trajectories: counts, the
     /// difference and McNemar's exact test on the paired decisions.

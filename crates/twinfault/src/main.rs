@@ -150,9 +150,16 @@ fn real_main() -> Result<()> {
             dataset,
             out,
             bank,
+            trace,
+            trace_dir,
         } => {
             let choice = bank.map(Into::into).unwrap_or_default();
-            print!("{}", tools::diagnose::run(&models, &dataset, choice, out)?);
+            let request = trace_dir.map(|dir| tools::diagnose::TraceRequest { ids: trace, dir });
+            let diagnosed = tools::diagnose::run(&models, &dataset, choice, out, request.as_ref())?;
+            print!("{diagnosed}");
+            if let Some(request) = &request {
+                print_paths(&twinfault_plot::plot_observer_traces(&request.dir)?);
+            }
             Ok(())
         }
         Command::Fidelity { config, out } => {
