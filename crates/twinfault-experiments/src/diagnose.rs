@@ -194,7 +194,8 @@ pub fn diagnose_traced(
     })
 }
 
-/// The ids of `trajectories` as `a–b` (or a count of distinct ids when they are not one range).
+/// The ids of `trajectories` as `a–b`, or `from a to b, not all in between` when they are not
+/// one contiguous range.
 fn id_span(trajectories: &[&Trajectory]) -> String {
     let (Some(lo), Some(hi)) = (
         trajectories.iter().map(|t| t.id).min(),
