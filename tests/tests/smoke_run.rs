@@ -372,27 +372,30 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
 
     // Traced trajectories: their observers step by step, with the diagnosis they had untraced.
     use twinfault_experiments::tools::diagnose::{TraceRequest, run as diagnose_run};
-    let ids: Vec<u32> = {
-        let (_, rows) = twinfault_experiments::diagnose::diagnose(
+    // The standard bank on the real runs, two of them traced (the eighth before the first).
+    let trace_into = |ids: Vec<u32>, folder: &str| {
+        let request = TraceRequest {
+            ids,
+            dir: tmp.path().join(folder),
+        };
+        let done = diagnose_run(
             &summary.models,
             &cache_ds,
             BankChoice::Standard,
-        )
-        .unwrap();
-        vec![rows[7].trajectory, rows[0].trajectory]
+            None,
+            Some(&request),
+        );
+        (request, done)
     };
-    let request = TraceRequest {
-        ids: ids.clone(),
-        dir: tmp.path().join("traced"),
-    };
-    let done = diagnose_run(
-        &summary.models,
-        &cache_ds,
-        BankChoice::Standard,
-        None,
-        Some(&request),
-    )
-    .unwrap();
+    let real_ids: Vec<u32> = predictions
+        .lines()
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| f[0] == "real_2024_10_03" && f[1] == "mekf_surrogate")
+        .map(|f| f[2].parse().unwrap())
+        .collect();
+    let ids = vec![real_ids[7], real_ids[0]];
+    let (request, done) = trace_into(ids.clone(), "traced");
+    let done = done.unwrap();
     assert!(done.to_string().contains("2 trajectories traced"), "{done}");
     let traces: twinfault_experiments::results::Traces =
         serde_json::from_str(&std::fs::read_to_string(request.dir.join("traces.json")).unwrap())
@@ -417,19 +420,8 @@ fn smoke_experiment_runs_every_stage_and_writes_the_contract() {
     assert_eq!(figures.len(), 2);
     assert!(figures.iter().all(|f| f.exists()));
     // An id the dataset lacks is refused before anything is written.
-    let missing = TraceRequest {
-        ids: vec![ids[0], 999_999],
-        dir: tmp.path().join("traced_missing"),
-    };
-    let err = diagnose_run(
-        &summary.models,
-        &cache_ds,
-        BankChoice::Standard,
-        None,
-        Some(&missing),
-    )
-    .unwrap_err()
-    .to_string();
+    let (missing, refused) = trace_into(vec![ids[0], 999_999], "traced_missing");
+    let err = refused.unwrap_err().to_string();
     assert!(
         err.contains("999999") && err.contains(&cache_ds.display().to_string()),
         "{err}"

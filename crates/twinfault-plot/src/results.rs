@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use twinfault_results::{
-    Fidelity, Metrics, Traces, files, parse_predictions_csv, parse_timing_csv,
+    Fidelity, Metrics, ObserverTrace, Traces, files, parse_predictions_csv, parse_timing_csv,
 };
 
 use crate::error::PlotError;
@@ -91,9 +91,9 @@ pub fn plot_results(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let mut keep = |p: Option<PathBuf>| written.extend(p);
 
     if let Some(tr) = &traces {
-        for o in &tr.observers {
-            keep(series::observers(&out, o)?);
-        }
+        observer_figures(&out, &tr.observers)?
+            .into_iter()
+            .for_each(|p| keep(Some(p)));
         for d in &tr.detections {
             keep(series::detection(&out, d)?);
         }
@@ -182,10 +182,15 @@ pub fn plot_observer_traces(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
             needed_for: "the observer figures",
         });
     };
-    let out = dir.join(files::FIGURES);
+    observer_figures(&dir.join(files::FIGURES), &traces.observers)
+}
+
+/// `observers_<set>_<trajectory>.png` of each trace into `out` (a trace with nothing finite to
+/// show is skipped); the PNG paths written, in order.
+fn observer_figures(out: &Path, traces: &[ObserverTrace]) -> Result<Vec<PathBuf>, PlotError> {
     let mut written = Vec::new();
-    for o in &traces.observers {
-        written.extend(series::observers(&out, o)?);
+    for o in traces {
+        written.extend(series::observers(out, o)?);
     }
     Ok(written)
 }
