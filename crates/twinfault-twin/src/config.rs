@@ -53,7 +53,8 @@ pub struct ServoConfig {
     /// Set-point speed limit (rad/s): the set-point follows the command at most this fast
     /// (default: `6.5`).
     pub max_speed: f64,
-    /// Viscous joint friction (rapier's per-DOF damping, 1/s) (default: `0.0`).
+    /// Viscous joint friction (rapier's per-DOF damping, 1/s) (default: `0.1`, rapier's own
+    /// default, which is what every twin ran with while this setting did not reach the joints).
     pub joint_damping: f64,
     /// Transport delay (s): a command reaches the servo this long after it was sent (bus, servo
     /// firmware), rounded to whole samples (default: `0.0`).
@@ -75,7 +76,7 @@ impl Default for ServoConfig {
             damping: 0.4,
             max_torque: 1.5,
             max_speed: 6.5,
-            joint_damping: 0.0,
+            joint_damping: 0.1,
             delay_s: 0.0,
             deadband_deg: 0.0,
         }

@@ -204,11 +204,20 @@ fn build_world(
             .filter(|&i| locked[i].is_none())
             .map(|i| params.servos[i].joint_damping as Real)
             .collect();
-        for (v, d) in mb.damping_mut().iter_mut().zip(damping) {
+        let root = root_coordinates(mb.ndofs(), &dof);
+        for (v, d) in mb.damping_mut().iter_mut().skip(root).zip(damping) {
             *v = d;
         }
     }
     (world, handles, dof)
+}
+
+/// How many of a multibody's generalized coordinates belong to its root, ahead of the joints'
+/// (`joints`: each actuated joint's coordinate among the free ones). rapier builds a multibody
+/// with a free (six-coordinate) root and fixes it only at the first step, so until then the
+/// joints' coordinates start at 6, after it at 0.
+fn root_coordinates(ndofs: usize, joints: &[Option<usize>]) -> usize {
+    ndofs - joints.iter().flatten().count()
 }
 
 impl ArmSim {
@@ -312,16 +321,17 @@ impl ArmSim {
         // point, so the angles set are exactly `q` whatever the twin ran before (a single
         // displacement `q − c` would round differently after different histories).
         let ndofs = mb.ndofs();
+        let root = root_coordinates(ndofs, &self.dof);
         let mut disp: Vec<Real> = vec![0.0; ndofs];
         for (i, d) in self.dof.iter().enumerate() {
             if let Some(d) = *d {
-                disp[d] = -(current.q[i] as Real);
+                disp[root + d] = -(current.q[i] as Real);
             }
         }
         mb.apply_displacements(&disp);
         for (i, d) in self.dof.iter().enumerate() {
             if let Some(d) = *d {
-                disp[d] = state.q[i] as Real;
+                disp[root + d] = state.q[i] as Real;
             }
         }
         mb.apply_displacements(&disp);
@@ -329,7 +339,7 @@ impl ArmSim {
             let mut v = mb.generalized_velocity_mut();
             for (i, d) in self.dof.iter().enumerate() {
                 if let Some(d) = *d {
-                    v[d] = state.qd[i] as Real;
+                    v[root + d] = state.qd[i] as Real;
                 }
             }
         }

@@ -179,6 +179,42 @@ fn a_locked_joint_is_locked_in_the_physics_not_only_in_the_report() {
     );
 }
 
+/// A new twin stands at its initial angles, and locking a joint leaves the others where they
+/// are: rapier fixes a new multibody's root only at its first step, and states written before
+/// that once went to the root's coordinates (every free joint at 0, a jolt of the whole arm).
+#[test]
+fn a_new_or_rebuilt_twin_keeps_its_joint_angles() {
+    let robot = armpi();
+    let q0 = [0.3, -0.4, 0.5, 0.2, 0.0];
+    let sim = ArmSim::new(&robot, &nominal(&robot), &q0);
+    for (q, want) in sim.positions().iter().zip(q0) {
+        assert!(
+            (q - want).abs() < 1e-6,
+            "{:?} against {q0:?}",
+            sim.positions()
+        );
+    }
+    let target = [0.6, 0.5, -0.5, 0.6, 0.0];
+    for m in 0..4 {
+        let mut locked = ArmSim::new(&robot, &nominal(&robot), &q0);
+        for _ in 0..25 {
+            locked.step(&target);
+        }
+        let before = locked.positions();
+        locked.lock_joint(m, before[m]);
+        let after = locked.positions();
+        for (j, (a, b)) in after.iter().zip(&before).enumerate() {
+            assert!((a - b).abs() < 1e-6, "lock {m}: joint {j} {b} -> {a}");
+        }
+        locked.step(&target);
+        let moved = (robot.end_effector(&locked.positions()) - robot.end_effector(&before)).norm();
+        assert!(
+            moved < 0.005,
+            "lock {m}: the end effector moved {moved} m in one step"
+        );
+    }
+}
+
 #[test]
 fn steady_state_error_offsets_are_within_the_configured_band() {
     let robot = armpi();
