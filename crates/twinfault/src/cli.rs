@@ -201,7 +201,8 @@ pub(crate) enum Command {
     /// Fit the servo's transport delay and deadband on the real runs the experiment does not
     /// test on (e.g. paper.toml's labels 5-8, or the other folds of a `real.fold`), by
     /// replaying their commands in the twin: by the tracking error, by the ends of moves, and
-    /// the steady-state error's magnitude where such runs are held out.
+    /// the steady-state error's magnitude where such runs are held out; also measures how often
+    /// and how late those runs carry out a movement after its logged time.
     FitServo {
         /// The experiment configuration (its `[real]` section names the recordings, the tested
         /// labels and fold; only the other runs are used).
