@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Trajectory};
 use twinfault_results::csv_text;
-use twinfault_twin::{FaultConfig, replay};
+use twinfault_twin::{FaultConfig, plan, replay, simulate_all, trajectory_seed};
 
 use crate::config::Experiment;
 use crate::datasets::tested_runs;
@@ -66,7 +66,14 @@ pub struct ServoFit {
     pub offset: Option<OffsetFit>,
     /// The late movements of the held-out runs.
     pub late_movements: LateMovements,
+    /// The same measured on [`TWIN_LATE_RUNS`] healthy twin runs of the experiment's own twin
+    /// (its `twin.commands` delays and `twin.noise` logger included, as in its calibration and
+    /// test splits), against the same replay.
+    pub twin_late_movements: LateMovements,
 }
+
+/// How many healthy twin runs [`ServoFit::twin_late_movements`] is measured on.
+pub const TWIN_LATE_RUNS: usize = 200;
 
 /// Factors on the group's steady-state-error magnitude (`FaultConfig::default().offset_units`,
 /// ±U(10, 50) servo units) that [`fit_servo`] tries.
@@ -324,7 +331,15 @@ pub fn fit_servo(
     })
     .unwrap_or(best);
     let offset = fit_offset(exp, &held_out, &rows[best_end]);
-    let late_movements = late_movements(exp, &held_out, &rows[best]);
+    let late_movements = late_movements_of(exp, &held_out, &rows[best]);
+    // A seed of its own, so that these runs are none of the experiment's dataset.
+    let specs = plan(
+        &[(Condition::Healthy, TWIN_LATE_RUNS)],
+        trajectory_seed(exp.config.seed, u64::from(u32::MAX)),
+    );
+    let twin_runs = simulate_all(&exp.robot, &exp.config.twin, m, &specs, &|| {});
+    let twin_late_movements =
+        late_movements_of(exp, &twin_runs.iter().collect::<Vec<_>>(), &rows[best]);
     Ok(ServoFit {
         runs: held_out.iter().map(|t| t.id).collect(),
         motor_runs,
@@ -336,22 +351,18 @@ pub fn fit_servo(
         best_end,
         offset,
         late_movements,
+        twin_late_movements,
     })
 }
 
-/// [`LateMovements`] of the held-out runs against their replay with the servo of grid row
-/// `servo`. A movement the replay never gets under way is not timed.
-fn late_movements(
-    exp: &Experiment,
-    held_out: &[&Trajectory],
-    servo: &ServoFitRow,
-) -> LateMovements {
+/// [`LateMovements`] of `runs` against their replay with the servo of grid row `servo`. A movement the replay never gets under way is not timed.
+fn late_movements_of(exp: &Experiment, runs: &[&Trajectory], servo: &ServoFitRow) -> LateMovements {
     let mut twin = replay_config(&exp.config.twin);
     twin.servo.delay_s = servo.delay_s;
     twin.servo.deadband_deg = servo.deadband_deg;
     let (n, dt) = (exp.robot.dof(), exp.config.twin.dt);
     // Per run, per movement: (real lag, replay lag).
-    let lags: Vec<Vec<(Option<f64>, Option<f64>)>> = held_out
+    let lags: Vec<Vec<(Option<f64>, Option<f64>)>> = runs
         .par_iter()
         .map(|tr| {
             let motors: Vec<usize> = (0..exp.diagnosed())

@@ -91,26 +91,30 @@ impl fmt::Display for ServoFitRun {
                 o.offset_units
             )?;
         }
-        let late = &fit.late_movements;
-        let share = |k: usize| 100.0 * k as f64 / late.movements.max(1) as f64;
-        write!(
-            f,
-            "late movements (the arm under way more than {} s after the replay): {} of {} ({:.1} \
-             %), never under way {}",
-            crate::servo_fit::LATE_AFTER_S,
-            late.late_s.len(),
-            late.movements,
-            share(late.late_s.len()),
-            late.never
-        )?;
-        if let (Some(first), Some(last)) = (late.late_s.first(), late.late_s.last()) {
-            write!(f, "; late by {first:.2}-{last:.2} s")?;
+        let runs = format!("{} healthy twin runs", crate::servo_fit::TWIN_LATE_RUNS);
+        for (what, late) in [
+            ("held-out runs", &fit.late_movements),
+            (runs.as_str(), &fit.twin_late_movements),
+        ] {
+            let share = 100.0 * late.late_s.len() as f64 / late.movements.max(1) as f64;
+            write!(
+                f,
+                "late movements, {what} (under way more than {} s after the replay): {} of {} \
+                 ({share:.1} %), never under way {}",
+                crate::servo_fit::LATE_AFTER_S,
+                late.late_s.len(),
+                late.movements,
+                late.never
+            )?;
+            if let (Some(first), Some(last)) = (late.late_s.first(), late.late_s.last()) {
+                write!(f, "; late by {first:.2}-{last:.2} s")?;
+            }
+            writeln!(
+                f,
+                "; on time under way after a median {:.2} s",
+                late.on_time_median_s
+            )?;
         }
-        writeln!(
-            f,
-            "; on time under way after a median {:.2} s",
-            late.on_time_median_s
-        )?;
         writeln!(f, "{}", self.csv().display())
     }
 }
