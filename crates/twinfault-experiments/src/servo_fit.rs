@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use twinfault_data::{Condition, Trajectory};
 use twinfault_results::csv_text;
-use twinfault_twin::{FaultConfig, plan, replay, simulate_all, trajectory_seed};
+use twinfault_twin::{FaultConfig, TwinConfig, plan, replay, simulate_all, trajectory_seed};
 
 use crate::config::Experiment;
 use crate::datasets::tested_runs;
@@ -109,19 +109,18 @@ pub const TIMED_MOVE_DEG: f64 = 10.0;
 /// Command changes closer together than this (s) belong to one movement.
 pub const MOVEMENT_GAP_S: f64 = 0.3;
 
-/// How often, and how late, the held-out real runs carry out a movement after its logged time,
-/// against the replay of the servo of [`ServoFit::best`]: per movement, the motor that worked
-/// normally with the largest commanded change is timed.
+/// How often, and how late, a set of runs (the held-out real ones, or twin runs) carries out a
+/// movement after its logged time, against the replay of the servo of [`ServoFit::best`]: per
+/// movement, the motor that worked normally with the largest commanded change is timed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LateMovements {
     /// Movements timed.
     pub movements: usize,
-    /// Movements the real arm never got under way (to the end of its run).
+    /// Movements the arm never got under way (to the end of its run).
     pub never: usize,
-    /// For each late movement, how much later than the replay the real arm got under way (s),
-    /// sorted.
+    /// For each late movement, how much later than the replay the arm got under way (s), sorted.
     pub late_s: Vec<f64>,
-    /// Median time (s) the real arm took to get under way in the movements that were not late.
+    /// Median time (s) the arm took to get under way in the movements that were not late.
     pub on_time_median_s: f64,
 }
 
@@ -185,6 +184,19 @@ fn timed_movements(
         .collect()
 }
 
+/// Motor `j` (0-based) worked normally in run `t`.
+fn works(t: &Trajectory, j: usize) -> bool {
+    t.fault_motor.map(usize::from) != Some(j + 1)
+}
+
+/// The experiment's replay twin with the servo of grid row `servo`.
+fn replay_twin(exp: &Experiment, servo: &ServoFitRow) -> TwinConfig {
+    let mut twin = replay_config(&exp.config.twin);
+    twin.servo.delay_s = servo.delay_s;
+    twin.servo.deadband_deg = servo.deadband_deg;
+    twin
+}
+
 /// The mean of the smallest [`KEPT_FRACTION`] of `errors` (consumed).
 fn kept_mean(mut errors: Vec<f64>) -> f64 {
     errors.sort_by(f64::total_cmp);
@@ -234,8 +246,6 @@ pub fn fit_servo(
             ));
         }
     }
-    // Motor j (0-based) worked normally in run t.
-    let works = |t: &Trajectory, j: usize| t.fault_motor.map(usize::from) != Some(j + 1);
     let motor_runs: Vec<usize> = (0..m)
         .map(|j| held_out.iter().filter(|t| works(t, j)).count())
         .collect();
@@ -355,19 +365,16 @@ pub fn fit_servo(
     })
 }
 
-/// [`LateMovements`] of `runs` against their replay with the servo of grid row `servo`. A movement the replay never gets under way is not timed.
+/// [`LateMovements`] of `runs` against their replay with the servo of grid row `servo`. A
+/// movement the replay never gets under way is not timed.
 fn late_movements_of(exp: &Experiment, runs: &[&Trajectory], servo: &ServoFitRow) -> LateMovements {
-    let mut twin = replay_config(&exp.config.twin);
-    twin.servo.delay_s = servo.delay_s;
-    twin.servo.deadband_deg = servo.deadband_deg;
+    let twin = replay_twin(exp, servo);
     let (n, dt) = (exp.robot.dof(), exp.config.twin.dt);
     // Per run, per movement: (real lag, replay lag).
     let lags: Vec<Vec<(Option<f64>, Option<f64>)>> = runs
         .par_iter()
         .map(|tr| {
-            let motors: Vec<usize> = (0..exp.diagnosed())
-                .filter(|&j| tr.fault_motor.map(usize::from) != Some(j + 1))
-                .collect();
+            let motors: Vec<usize> = (0..exp.diagnosed()).filter(|&j| works(tr, j)).collect();
             let replayed = replay(&exp.robot, &twin, &tr.cmd, tr.pos_at(0));
             // The same commands give the same movements and motors in both.
             let real = timed_movements(&tr.cmd, &tr.pos, n, &motors, dt);
@@ -416,9 +423,7 @@ fn fit_offset(
     if faulty.is_empty() {
         return None;
     }
-    let mut twin = replay_config(&exp.config.twin);
-    twin.servo.delay_s = servo.delay_s;
-    twin.servo.deadband_deg = servo.deadband_deg;
+    let mut twin = replay_twin(exp, servo);
     // Factors on the group's generator (not on the configuration's own value, which may
     // already hold an earlier fit).
     let base = FaultConfig::default().offset_units;
