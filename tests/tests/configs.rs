@@ -95,6 +95,14 @@ fn malformed_configs_are_refused_with_the_key_named() {
         ),
         (&with("[twin]\ndt = 0.0"), &["`twin.dt`", "allowed range"]),
         (
+            &with("[twin.commands]\nmissed_movement_probability = [0.05, 1.5]"),
+            &[
+                "twin.commands.missed_movement_probability[1]",
+                "1.5",
+                "allowed range",
+            ],
+        ),
+        (
             &with("[twin.noise]\nxyz_std = 5.0"),
             &["twin.noise.xyz_std"],
         ),

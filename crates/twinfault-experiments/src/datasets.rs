@@ -59,6 +59,7 @@ pub fn generate_part(
     let mut train_twin = c.twin.clone();
     if !c.dataset.artifacts_in_training {
         train_twin.commands.delay_probability = 0.0;
+        train_twin.commands.missed_movement_probability.clear();
         train_twin.noise.logging_pause_probability = 0.0;
     }
     let mut trajectories = simulate_all(&exp.robot, &train_twin, exp.diagnosed(), &train, progress);

@@ -115,6 +115,43 @@ pub fn delayed_execution<R: Rng + ?Sized>(
     out
 }
 
+/// Applies [`CommandConfig::missed_movement_probability`] to what the servos receive
+/// (`executed`, `steps × n_joints`, in place): per movement and diagnosed motor with an entry,
+/// with that probability the motor keeps the target it had before the movement (`initial` before
+/// the first) for the whole movement. Draws one number per movement and motor with a non-zero
+/// entry, nothing when there is none.
+pub fn missed_movements<R: Rng + ?Sized>(
+    config: &CommandConfig,
+    executed: &mut [f64],
+    initial: &[f64],
+    rng: &mut R,
+) {
+    let n_joints = initial.len();
+    let m = config.samples_per_movement;
+    let steps = executed.len() / n_joints.max(1);
+    for mv in 0..config.movements {
+        let start = mv * m;
+        for (j, &p) in config
+            .missed_movement_probability
+            .iter()
+            .enumerate()
+            .take(n_joints)
+        {
+            if p <= 0.0 || !rng.random_bool(p.min(1.0)) {
+                continue;
+            }
+            let held = if start == 0 {
+                initial[j]
+            } else {
+                executed[(start - 1) * n_joints + j]
+            };
+            for k in start..(start + m).min(steps) {
+                executed[k * n_joints + j] = held;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -173,6 +210,51 @@ mod tests {
         // The first movement holds the initial pose; the last is never delayed.
         assert_eq!(out[10 * 2], 0.0);
         assert_eq!(out[4 * 200 * 2..], cmd[4 * 200 * 2..]);
+    }
+
+    #[test]
+    fn a_missed_movement_holds_one_motor_at_its_previous_target() {
+        let mut config = CommandConfig::default();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(6);
+        let cmd = generate_commands(&config, 3, 3, &[0.0; 3], &mut rng);
+        // No entry, or zeros: nothing changes and nothing is drawn.
+        let mut out = cmd.clone();
+        config.missed_movement_probability = vec![0.0, 0.0];
+        let (mut a, mut b) = (
+            rand::rngs::StdRng::seed_from_u64(7),
+            rand::rngs::StdRng::seed_from_u64(7),
+        );
+        missed_movements(&config, &mut out, &[0.1; 3], &mut a);
+        assert_eq!(out, cmd);
+        assert_eq!(a.random::<u64>(), b.random::<u64>());
+        // Motor 2 misses every movement: it holds the initial pose throughout; motor 1 (no
+        // miss) and motor 3 (no entry) follow their commands.
+        config.missed_movement_probability = vec![0.0, 1.0];
+        missed_movements(&config, &mut out, &[0.1; 3], &mut rng);
+        for k in 0..1000 {
+            assert_eq!(out[k * 3 + 1], 0.1);
+            assert_eq!(out[k * 3], cmd[k * 3]);
+            assert_eq!(out[k * 3 + 2], cmd[k * 3 + 2]);
+        }
+        // At one half, about half the movements (of 20 runs) are missed and the others carried
+        // out whole; a missed one holds the target the motor had when it began.
+        config.missed_movement_probability = vec![0.5];
+        let mut missed = 0;
+        for _ in 0..20 {
+            let cmd = generate_commands(&config, 3, 3, &[0.0; 3], &mut rng);
+            let mut out = cmd.clone();
+            missed_movements(&config, &mut out, &[0.0; 3], &mut rng);
+            for mv in 0..5 {
+                let (start, end) = (mv * 200, mv * 200 + 200);
+                let held = if mv == 0 { 0.0 } else { out[(start - 1) * 3] };
+                if (start..end).all(|k| out[k * 3] == held) {
+                    missed += 1;
+                } else {
+                    assert!((start..end).all(|k| out[k * 3] == cmd[k * 3]));
+                }
+            }
+        }
+        assert!((30..=70).contains(&missed), "{missed} of 100");
     }
 
     #[test]

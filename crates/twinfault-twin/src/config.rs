@@ -174,6 +174,12 @@ pub struct CommandConfig {
     pub delay_probability: f64,
     /// Range of such a delay (s), drawn uniformly (default: `[1.0, 2.0]`).
     pub delay_range_s: [f64; 2],
+    /// Per diagnosed motor (entry `j` for motor `j + 1`), the probability that its servo ignores
+    /// a movement: it keeps its previous target for the whole movement while the other motors
+    /// carry it out, and follows the next movement's commands from where it stands. Seen on the
+    /// ArmPi recordings, mostly in the base servo (`twinfault fit-servo` measures it). Motors
+    /// without an entry never miss one (default: empty, the group's generator).
+    pub missed_movement_probability: Vec<f64>,
 }
 
 impl Default for CommandConfig {
@@ -188,6 +194,7 @@ impl Default for CommandConfig {
             random_start: false,
             delay_probability: 0.0,
             delay_range_s: [1.0, 2.0],
+            missed_movement_probability: Vec::new(),
         }
     }
 }
@@ -248,6 +255,15 @@ impl CommandConfig {
             "probability per movement",
         )?;
         check_pair("commands.delay_range_s", self.delay_range_s, 0.0, 60.0, "s")?;
+        for (j, &p) in self.missed_movement_probability.iter().enumerate() {
+            check_range(
+                &format!("commands.missed_movement_probability[{j}]"),
+                p,
+                0.0,
+                1.0,
+                "probability per movement and motor",
+            )?;
+        }
         check_range(
             "commands.undiagnosed_command",
             self.undiagnosed_command,

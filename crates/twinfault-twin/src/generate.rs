@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use twinfault_data::{Condition, Trajectory};
 use twinfault_robot::{RobotModel, ServoEncoding};
 
-use crate::commands::{delayed_execution, generate_commands, start_pose};
+use crate::commands::{delayed_execution, generate_commands, missed_movements, start_pose};
 use crate::config::{Onset, RandomizationConfig, StuckMechanism, TwinConfig};
 use crate::sim::{ArmSim, SimParams};
 
@@ -161,9 +161,10 @@ pub fn simulate(
         _ => Vec::new(),
     };
 
-    // What the servos receive: the logged commands, some movements late (drawn last, so that
-    // datasets without the artifact are unchanged).
-    let executed = delayed_execution(&config.commands, &cmd, &q0, config.dt, &mut rng);
+    // What the servos receive: the logged commands, some movements late and some missed by a
+    // servo (drawn last, so that datasets without these artifacts are unchanged).
+    let mut executed = delayed_execution(&config.commands, &cmd, &q0, config.dt, &mut rng);
+    missed_movements(&config.commands, &mut executed, &q0, &mut rng);
     let mut sim = ArmSim::new(robot, &params, &q0);
     let settle = (config.settle_s / config.dt).round() as usize;
     for _ in 0..settle {

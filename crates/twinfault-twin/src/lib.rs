@@ -13,7 +13,7 @@ mod generate;
 pub mod sensor;
 mod sim;
 
-pub use commands::{delayed_execution, generate_commands, start_pose};
+pub use commands::{delayed_execution, generate_commands, missed_movements, start_pose};
 pub use config::{
     CommandConfig, FaultConfig, NoiseConfig, Onset, RandomizationConfig, ServoConfig,
     StuckMechanism, TwinConfig,

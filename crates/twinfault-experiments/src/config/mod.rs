@@ -79,10 +79,11 @@ pub struct DatasetSection {
     pub per_label: usize,
     /// Roles of the trajectories (default: see [`SplitSection`]).
     pub split: SplitSection,
-    /// Whether the training trajectories also carry the twin's logging artifacts
-    /// (`twin.commands.delay_probability`, `twin.noise.logging_pause_probability`); by default
-    /// they are simulated without, so that the surrogate learns the servos, not the logger
-    /// (default: `false`).
+    /// Whether the training trajectories also carry the twin's logging artifacts and missed
+    /// movements (`twin.commands.delay_probability`, `twin.commands.missed_movement_probability`,
+    /// `twin.noise.logging_pause_probability`); by default they are simulated without, so that the
+    /// surrogate learns how the servos follow their commands, not the logger or the movements a
+    /// servo ignores (default: `false`).
     pub artifacts_in_training: bool,
 }
 
