@@ -77,3 +77,36 @@ fn the_fit_recovers_known_servo_timing_from_held_out_runs_only() {
         .to_string();
     assert!(err.contains("deadbands_deg"), "{err}");
 }
+
+#[test]
+fn the_fit_recovers_a_known_rate_of_missed_movements() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments/__fit__.toml");
+    let exp = ExperimentConfig::from_toml(TOML, &path).unwrap();
+    // Twin "recordings" in which motor 1 ignores 30 % of its movements and the others none:
+    // 40 steady-state-error runs (held out: the experiment tests labels 0-4), none with motor 1
+    // faulty so that it is timed in all of them.
+    let mut truth = exp.config.twin.clone();
+    truth.commands.missed_movement_probability = vec![0.3, 0.0, 0.0, 0.0];
+    let runs: Vec<_> = (0..40u32)
+        .map(|i| {
+            let spec = TrajectorySpec {
+                id: i,
+                condition: Condition::SteadyStateError {
+                    motor: 2 + (i % 3) as u8,
+                },
+                seed: 2000 + u64::from(i),
+            };
+            simulate(&exp.robot, &truth, 4, &spec)
+        })
+        .collect();
+    let fit = fit_servo(&exp, &runs, &[0.0], &[0.0]).unwrap();
+    let missed = &fit.missed_movements;
+    assert_eq!(missed.opportunities.len(), 4);
+    assert!(missed.opportunities[0] >= 60, "{missed:?}");
+    // The experiment's own twin has no late movements and no logger pauses: it counts none.
+    assert_eq!(fit.baseline_missed_movements.missed, vec![0; 4]);
+    assert_eq!(fit.baseline_missed_movements, fit.twin_missed_movements);
+    let p = &fit.missed_movement_probability;
+    assert!((p[0] - 0.3).abs() <= 0.12, "{p:?} from {missed:?}");
+    assert_eq!(p[1..], [0.0; 3], "{missed:?}");
+}

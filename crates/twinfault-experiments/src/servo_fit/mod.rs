@@ -20,6 +20,14 @@ use crate::datasets::tested_runs;
 use crate::error::ExperimentError;
 use crate::fidelity::{end_of_move_errors, median_abs, offset_end_errors, replay_config};
 
+mod movements;
+
+pub use movements::{
+    LATE_AFTER_S, LateMovements, MOVEMENT_GAP_S, MissedMovements, TIMED_MOVE_DEG,
+    UNDER_WAY_FRACTION,
+};
+use movements::{late_movements_of, missed_movements_of};
+
 /// Fraction of a motor-run's samples, the smallest errors, that its score averages.
 pub const KEPT_FRACTION: f64 = 0.75;
 
@@ -70,6 +78,17 @@ pub struct ServoFit {
     /// (its `twin.commands` delays and `twin.noise` logger included, as in its calibration and
     /// test splits), against the same replay.
     pub twin_late_movements: LateMovements,
+    /// How often each motor of the held-out runs ignored a movement the others carried out.
+    pub missed_movements: MissedMovements,
+    /// The same on the twin runs of [`ServoFit::twin_late_movements`].
+    pub twin_missed_movements: MissedMovements,
+    /// The same on those twin runs made without missed movements
+    /// (`twin.commands.missed_movement_probability` cleared; the configured runs when it is
+    /// empty): what the twin's late movements and logger alone count as missed.
+    pub baseline_missed_movements: MissedMovements,
+    /// The fitted `twin.commands.missed_movement_probability`: per motor, the held-out runs'
+    /// rate of missed movements beyond the baseline's ([`MissedMovements::excess_over`]).
+    pub missed_movement_probability: Vec<f64>,
 }
 
 /// How many healthy twin runs [`ServoFit::twin_late_movements`] is measured on.
@@ -95,93 +114,6 @@ pub struct OffsetFit {
     pub best: usize,
     /// The group's magnitude times the closest scale (servo units), for `twin.faults.offset_units`.
     pub offset_units: [f64; 2],
-}
-
-/// A movement is late when the real arm gets under way more than this long (s) after the
-/// twin's replay of the same commands does: the logger's late movements of the recordings'
-/// README, which `twin.commands.delay_probability` and `delay_range_s` model.
-pub const LATE_AFTER_S: f64 = 0.6;
-/// The arm is under way once its motor has covered this fraction of the movement's change.
-pub const UNDER_WAY_FRACTION: f64 = 0.3;
-/// Movements whose largest commanded change (over the motors timed) is smaller (degrees) are
-/// not timed.
-pub const TIMED_MOVE_DEG: f64 = 10.0;
-/// Command changes closer together than this (s) belong to one movement.
-pub const MOVEMENT_GAP_S: f64 = 0.3;
-
-/// How often, and how late, a set of runs (the held-out real ones, or twin runs) carries out a
-/// movement after its logged time, against the replay of the servo of [`ServoFit::best`]: per
-/// movement, the motor that worked normally with the largest commanded change is timed.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LateMovements {
-    /// Movements timed.
-    pub movements: usize,
-    /// Movements the arm never got under way (to the end of its run).
-    pub never: usize,
-    /// For each late movement, how much later than the replay the arm got under way (s), sorted.
-    pub late_s: Vec<f64>,
-    /// Median time (s) the arm took to get under way in the movements that were not late.
-    pub on_time_median_s: f64,
-}
-
-/// One movement of a run: where it starts, the motor timed, and when that motor got under way.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct TimedMovement {
-    start: usize,
-    motor: usize,
-    /// Seconds from `start` until the motor had covered [`UNDER_WAY_FRACTION`] of the change,
-    /// `None` if it never did.
-    lag_s: Option<f64>,
-}
-
-/// The movements of one run (`cmd` and `pos` with `n` joints per step) and how long `pos` took
-/// to get under way in each, timing among `motors` the one with the largest commanded change (a
-/// movement runs from its first command change to the next movement's; smaller than
-/// [`TIMED_MOVE_DEG`]: not timed).
-fn timed_movements(
-    cmd: &[f64],
-    pos: &[f64],
-    n: usize,
-    motors: &[usize],
-    dt: f64,
-) -> Vec<TimedMovement> {
-    let steps = cmd.len() / n;
-    let at = |v: &[f64], k: usize, j: usize| v[k * n + j];
-    let gap = (MOVEMENT_GAP_S / dt).round() as usize;
-    let mut starts: Vec<usize> = Vec::new();
-    let mut last_change = None;
-    for k in 1..steps {
-        if (0..n).any(|j| at(cmd, k, j) != at(cmd, k - 1, j)) {
-            if last_change.is_none_or(|l| k - l > gap) {
-                starts.push(k);
-            }
-            last_change = Some(k);
-        }
-    }
-    let ends = starts.iter().skip(1).copied().chain([steps]);
-    starts
-        .iter()
-        .zip(ends)
-        .filter_map(|(&start, end)| {
-            let change = |j: usize| at(cmd, end - 1, j) - at(cmd, start - 1, j);
-            let &motor = motors
-                .iter()
-                .max_by(|&&a, &&b| change(a).abs().total_cmp(&change(b).abs()))?;
-            let d = change(motor);
-            if d.abs().to_degrees() < TIMED_MOVE_DEG {
-                return None;
-            }
-            let from = at(pos, start - 1, motor);
-            let lag_s = (start..steps)
-                .find(|&k| (at(pos, k, motor) - from) * d.signum() >= UNDER_WAY_FRACTION * d.abs())
-                .map(|k| (k - start) as f64 * dt);
-            Some(TimedMovement {
-                start,
-                motor,
-                lag_s,
-            })
-        })
-        .collect()
 }
 
 /// Motor `j` (0-based) worked normally in run `t`.
@@ -348,8 +280,25 @@ pub fn fit_servo(
         trajectory_seed(exp.config.seed, u64::from(u32::MAX)),
     );
     let twin_runs = simulate_all(&exp.robot, &exp.config.twin, m, &specs, &|| {});
-    let twin_late_movements =
-        late_movements_of(exp, &twin_runs.iter().collect::<Vec<_>>(), &rows[best]);
+    let twin_runs: Vec<&Trajectory> = twin_runs.iter().collect();
+    let twin_late_movements = late_movements_of(exp, &twin_runs, &rows[best]);
+    let missed_movements = missed_movements_of(exp, &held_out, &rows[best]);
+    let twin_missed_movements = missed_movements_of(exp, &twin_runs, &rows[best]);
+    let baseline_missed_movements = if exp
+        .config
+        .twin
+        .commands
+        .missed_movement_probability
+        .is_empty()
+    {
+        twin_missed_movements.clone()
+    } else {
+        let mut without = exp.config.twin.clone();
+        without.commands.missed_movement_probability.clear();
+        let runs = simulate_all(&exp.robot, &without, m, &specs, &|| {});
+        missed_movements_of(exp, &runs.iter().collect::<Vec<_>>(), &rows[best])
+    };
+    let missed_movement_probability = missed_movements.excess_over(&baseline_missed_movements);
     Ok(ServoFit {
         runs: held_out.iter().map(|t| t.id).collect(),
         motor_runs,
@@ -362,48 +311,11 @@ pub fn fit_servo(
         offset,
         late_movements,
         twin_late_movements,
+        missed_movements,
+        twin_missed_movements,
+        baseline_missed_movements,
+        missed_movement_probability,
     })
-}
-
-/// [`LateMovements`] of `runs` against their replay with the servo of grid row `servo`. A
-/// movement the replay never gets under way is not timed.
-fn late_movements_of(exp: &Experiment, runs: &[&Trajectory], servo: &ServoFitRow) -> LateMovements {
-    let twin = replay_twin(exp, servo);
-    let (n, dt) = (exp.robot.dof(), exp.config.twin.dt);
-    // Per run, per movement: (real lag, replay lag).
-    let lags: Vec<Vec<(Option<f64>, Option<f64>)>> = runs
-        .par_iter()
-        .map(|tr| {
-            let motors: Vec<usize> = (0..exp.diagnosed()).filter(|&j| works(tr, j)).collect();
-            let replayed = replay(&exp.robot, &twin, &tr.cmd, tr.pos_at(0));
-            // The same commands give the same movements and motors in both.
-            let real = timed_movements(&tr.cmd, &tr.pos, n, &motors, dt);
-            let twin = timed_movements(&tr.cmd, &replayed, n, &motors, dt);
-            real.iter()
-                .zip(&twin)
-                .map(|(r, t)| (r.lag_s, t.lag_s))
-                .collect()
-        })
-        .collect();
-    let mut late = LateMovements {
-        movements: 0,
-        never: 0,
-        late_s: Vec::new(),
-        on_time_median_s: f64::NAN,
-    };
-    let mut on_time = Vec::new();
-    for (real, replayed) in lags.into_iter().flatten() {
-        let Some(replayed) = replayed else { continue };
-        late.movements += 1;
-        match real {
-            None => late.never += 1,
-            Some(r) if r - replayed > LATE_AFTER_S => late.late_s.push(r - replayed),
-            Some(r) => on_time.push(r),
-        }
-    }
-    late.late_s.sort_by(f64::total_cmp);
-    late.on_time_median_s = median_abs(&on_time);
-    late
 }
 
 /// [`OffsetFit`] on the held-out steady-state-error runs (`None` without any), with the servo of
@@ -496,51 +408,5 @@ mod tests {
         let v = vec![9.0, 1.0, 2.0, 100.0, 3.0, 4.0, 5.0, 6.0];
         assert_eq!(kept_mean(v), (1.0 + 2.0 + 3.0 + 4.0 + 5.0 + 6.0) / 6.0);
         assert_eq!(kept_mean(vec![7.0]), 7.0);
-    }
-
-    #[test]
-    fn movements_are_timed_on_their_largest_working_motor() {
-        // Two joints, 0.01 s steps. Joint 0 ramps 0 -> 0.5 rad over steps 100-109 and steps to
-        // 0.2 at 250; joint 1 moves 0.05 rad at 100 and 0.4 rad at 330; a 5-degree step of joint
-        // 0 at 390 is not timed. The position follows joint 0 12 steps late in the first movement
-        // and 100 steps late in the second.
-        let (n, steps, dt) = (2, 450, 0.01);
-        let mut cmd = vec![0.0; n * steps];
-        for k in 0..steps {
-            cmd[k * n] = match k {
-                0..100 => 0.0,
-                100..110 => 0.05 * (k - 99) as f64,
-                110..250 => 0.5,
-                250..390 => 0.2,
-                _ => 0.2 + 5f64.to_radians(),
-            };
-            cmd[k * n + 1] = match k {
-                0..100 => 0.0,
-                100..330 => 0.05,
-                _ => 0.45,
-            };
-        }
-        let mut pos = vec![0.0; n * steps];
-        for k in 0..steps {
-            let lag = if k < 250 { 12 } else { 100 };
-            pos[k * n] = cmd[k.saturating_sub(lag) * n];
-            pos[k * n + 1] = cmd[k * n + 1];
-        }
-        let moves = timed_movements(&cmd, &pos, n, &[0, 1], dt);
-        let starts: Vec<usize> = moves.iter().map(|m| m.start).collect();
-        let motors: Vec<usize> = moves.iter().map(|m| m.motor).collect();
-        assert_eq!(starts, [100, 250, 330]);
-        assert_eq!(motors, [0, 0, 1]);
-        // 30 % of 0.5 rad is covered at the ramp's third sample, 12 steps late.
-        let lags: Vec<f64> = moves.iter().map(|m| m.lag_s.unwrap()).collect();
-        for (lag, want) in lags.iter().zip([0.14, 1.0, 0.0]) {
-            assert!((lag - want).abs() < 1e-9, "{lags:?}");
-        }
-        // Joint 0 alone, on an arm that never moves: neither of its movements gets under way
-        // (the one at 330 moves joint 1 only and is not timed).
-        let still = vec![0.0; n * steps];
-        let moves = timed_movements(&cmd, &still, n, &[0], dt);
-        assert_eq!(moves.len(), 2);
-        assert!(moves.iter().all(|m| m.lag_s.is_none()));
     }
 }

@@ -115,6 +115,32 @@ impl fmt::Display for ServoFitRun {
                 late.on_time_median_s
             )?;
         }
+        for (what, missed) in [
+            ("held-out runs", &fit.missed_movements),
+            (runs.as_str(), &fit.twin_missed_movements),
+            (
+                "the same without missed movements",
+                &fit.baseline_missed_movements,
+            ),
+        ] {
+            let per_motor: Vec<String> = missed
+                .missed
+                .iter()
+                .zip(&missed.opportunities)
+                .map(|(m, o)| format!("{m}/{o}"))
+                .collect();
+            writeln!(
+                f,
+                "missed movements (one motor idle while another is under way on time), {what}: \
+                 per motor {}",
+                per_motor.join(", ")
+            )?;
+        }
+        writeln!(
+            f,
+            "fitted twin.commands.missed_movement_probability = {:?}",
+            fit.missed_movement_probability
+        )?;
         writeln!(f, "{}", self.csv().display())
     }
 }
