@@ -26,6 +26,8 @@ pub const MOVEMENT_GAP_S: f64 = 0.3;
 /// How often, and how late, a set of runs (the held-out real ones, or twin runs) carries out a
 /// movement after its logged time, against the replay of the servo of [`ServoFit::best`]: per
 /// movement, the motor that worked normally with the largest commanded change is timed.
+///
+/// [`ServoFit::best`]: super::ServoFit::best
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LateMovements {
     /// Movements timed.
