@@ -1,7 +1,8 @@
 //! Cross-fitting nine_class: the two fold experiments test on disjoint halves of the 90 real
 //! runs (5 per label each), `fit-servo` on a fold experiment fits on exactly the other half, and
 //! the values written into each fold's configuration are the ones that fit gives — so nothing
-//! in them was tuned by hand or on the runs the fold tests on.
+//! in them was tuned by hand or on the runs the fold tests on (and paper.toml's missed
+//! movements are its own fit's, on the labels it does not test).
 
 use std::path::{Path, PathBuf};
 
@@ -91,6 +92,10 @@ fn each_fold_carries_the_values_fitted_on_the_other() {
             Some(span),
             "fold {f}: twin.randomization.deadband_deg"
         );
+        assert_eq!(
+            twin.commands.missed_movement_probability, fit.missed_movement_probability,
+            "fold {f}: twin.commands.missed_movement_probability"
+        );
         let offset = fit
             .offset
             .as_ref()
@@ -109,6 +114,26 @@ fn each_fold_carries_the_values_fitted_on_the_other() {
             "fold {f}: offset_initial_variance {variance}, the fault's E[δ²] {mean_square}"
         );
     }
+}
+
+/// paper.toml's missed movements are the ones `fit-servo` gives on its held-out runs (labels
+/// 5-8), at its nominal servo (the grid's best point over all motors, `twin.servo`).
+#[test]
+fn the_paper_twin_carries_the_fitted_missed_movements() {
+    let exp = ExperimentConfig::load(&config("paper.toml")).unwrap();
+    let recordings = import_recordings(&exp, GlitchPolicy::Drop)
+        .unwrap()
+        .unwrap()
+        .trajectories;
+    let servo = &exp.config.twin.servo;
+    let fit = fit_servo(&exp, &recordings, &[servo.delay_s], &[servo.deadband_deg]).unwrap();
+    assert_eq!(fit.runs.len(), 40);
+    assert_eq!(
+        exp.config.twin.commands.missed_movement_probability,
+        fit.missed_movement_probability
+    );
+    // The base servo is the one that misses movements beyond the twin's baseline.
+    assert!(fit.missed_movement_probability[0] > 0.0);
 }
 
 /// Pooling a results folder with itself is refused: its real runs would count twice.
