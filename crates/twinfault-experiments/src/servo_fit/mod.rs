@@ -22,11 +22,11 @@ use crate::fidelity::{end_of_move_errors, median_abs, offset_end_errors, replay_
 
 mod movements;
 
+use movements::movement_timing;
 pub use movements::{
     LATE_AFTER_S, LateMovements, MOVEMENT_GAP_S, MissedMovements, TIMED_MOVE_DEG,
     UNDER_WAY_FRACTION,
 };
-use movements::{late_movements_of, missed_movements_of};
 
 /// Fraction of a motor-run's samples, the smallest errors, that its score averages.
 pub const KEPT_FRACTION: f64 = 0.75;
@@ -273,7 +273,7 @@ pub fn fit_servo(
     })
     .unwrap_or(best);
     let offset = fit_offset(exp, &held_out, &rows[best_end]);
-    let late_movements = late_movements_of(exp, &held_out, &rows[best]);
+    let (late_movements, missed_movements) = movement_timing(exp, &held_out, &rows[best]);
     // A seed of its own, so that these runs are none of the experiment's dataset.
     let specs = plan(
         &[(Condition::Healthy, TWIN_LATE_RUNS)],
@@ -281,9 +281,8 @@ pub fn fit_servo(
     );
     let twin_runs = simulate_all(&exp.robot, &exp.config.twin, m, &specs, &|| {});
     let twin_runs: Vec<&Trajectory> = twin_runs.iter().collect();
-    let twin_late_movements = late_movements_of(exp, &twin_runs, &rows[best]);
-    let missed_movements = missed_movements_of(exp, &held_out, &rows[best]);
-    let twin_missed_movements = missed_movements_of(exp, &twin_runs, &rows[best]);
+    let (twin_late_movements, twin_missed_movements) =
+        movement_timing(exp, &twin_runs, &rows[best]);
     let baseline_missed_movements = if exp
         .config
         .twin
@@ -296,7 +295,7 @@ pub fn fit_servo(
         let mut without = exp.config.twin.clone();
         without.commands.missed_movement_probability.clear();
         let runs = simulate_all(&exp.robot, &without, m, &specs, &|| {});
-        missed_movements_of(exp, &runs.iter().collect::<Vec<_>>(), &rows[best])
+        movement_timing(exp, &runs.iter().collect::<Vec<_>>(), &rows[best]).1
     };
     let missed_movement_probability = missed_movements.excess_over(&baseline_missed_movements);
     Ok(ServoFit {

@@ -141,51 +141,6 @@ fn motor_lags(
         .collect()
 }
 
-/// [`LateMovements`] of `runs` against their replay with the servo of grid row `servo`. A
-/// movement the replay never gets under way is not timed.
-pub(super) fn late_movements_of(
-    exp: &Experiment,
-    runs: &[&Trajectory],
-    servo: &ServoFitRow,
-) -> LateMovements {
-    let twin = replay_twin(exp, servo);
-    let (n, dt) = (exp.robot.dof(), exp.config.twin.dt);
-    // Per run, per movement: (real lag, replay lag).
-    let lags: Vec<Vec<(Option<f64>, Option<f64>)>> = runs
-        .par_iter()
-        .map(|tr| {
-            let motors: Vec<usize> = (0..exp.diagnosed()).filter(|&j| works(tr, j)).collect();
-            let replayed = replay(&exp.robot, &twin, &tr.cmd, tr.pos_at(0));
-            // The same commands give the same movements and motors in both.
-            let real = timed_movements(&tr.cmd, &tr.pos, n, &motors, dt);
-            let twin = timed_movements(&tr.cmd, &replayed, n, &motors, dt);
-            real.iter()
-                .zip(&twin)
-                .map(|(r, t)| (r.lag_s, t.lag_s))
-                .collect()
-        })
-        .collect();
-    let mut late = LateMovements {
-        movements: 0,
-        never: 0,
-        late_s: Vec::new(),
-        on_time_median_s: f64::NAN,
-    };
-    let mut on_time = Vec::new();
-    for (real, replayed) in lags.into_iter().flatten() {
-        let Some(replayed) = replayed else { continue };
-        late.movements += 1;
-        match real {
-            None => late.never += 1,
-            Some(r) if r - replayed > LATE_AFTER_S => late.late_s.push(r - replayed),
-            Some(r) => on_time.push(r),
-        }
-    }
-    late.late_s.sort_by(f64::total_cmp);
-    late.on_time_median_s = median_abs(&on_time);
-    late
-}
-
 /// Per diagnosed motor, how often a servo that worked normally ignored a whole movement that the
 /// other motors carried out on time, against the replay of the servo of [`ServoFit::best`]
 /// (`twin.commands.missed_movement_probability` models it).
@@ -226,35 +181,68 @@ impl MissedMovements {
     }
 }
 
-/// [`MissedMovements`] of `runs` against their replay with the servo of grid row `servo`.
-pub(super) fn missed_movements_of(
+/// [`LateMovements`] and [`MissedMovements`] of `runs` against their replay with the servo of
+/// grid row `servo` (each run replayed once). A movement the replay never gets under way is not
+/// timed.
+pub(super) fn movement_timing(
     exp: &Experiment,
     runs: &[&Trajectory],
     servo: &ServoFitRow,
-) -> MissedMovements {
+) -> (LateMovements, MissedMovements) {
     let twin = replay_twin(exp, servo);
     let (m, n, dt) = (exp.diagnosed(), exp.robot.dof(), exp.config.twin.dt);
-    let per_run: Vec<MissedMovements> = runs
+    // Per run: (real lag, replay lag) per movement, and the run's missed movements.
+    type RunTiming = (Vec<(Option<f64>, Option<f64>)>, MissedMovements);
+    let per_run: Vec<RunTiming> = runs
         .par_iter()
         .map(|tr| {
             let motors: Vec<usize> = (0..m).filter(|&j| works(tr, j)).collect();
             let replayed = replay(&exp.robot, &twin, &tr.cmd, tr.pos_at(0));
-            let real = motor_lags(&tr.cmd, &tr.pos, n, &motors, dt);
-            let twin = motor_lags(&tr.cmd, &replayed, n, &motors, dt);
-            count_missed(&real, &twin, m)
+            // The same commands give the same movements and motors in both.
+            let real = timed_movements(&tr.cmd, &tr.pos, n, &motors, dt);
+            let twin = timed_movements(&tr.cmd, &replayed, n, &motors, dt);
+            let lags = real
+                .iter()
+                .zip(&twin)
+                .map(|(r, t)| (r.lag_s, t.lag_s))
+                .collect();
+            let missed = count_missed(
+                &motor_lags(&tr.cmd, &tr.pos, n, &motors, dt),
+                &motor_lags(&tr.cmd, &replayed, n, &motors, dt),
+                m,
+            );
+            (lags, missed)
         })
         .collect();
-    let mut total = MissedMovements {
+    let mut late = LateMovements {
+        movements: 0,
+        never: 0,
+        late_s: Vec::new(),
+        on_time_median_s: f64::NAN,
+    };
+    let mut missed = MissedMovements {
         opportunities: vec![0; m],
         missed: vec![0; m],
     };
-    for run in per_run {
+    let mut on_time = Vec::new();
+    for (lags, run) in per_run {
+        for (real, replayed) in lags {
+            let Some(replayed) = replayed else { continue };
+            late.movements += 1;
+            match real {
+                None => late.never += 1,
+                Some(r) if r - replayed > LATE_AFTER_S => late.late_s.push(r - replayed),
+                Some(r) => on_time.push(r),
+            }
+        }
         for j in 0..m {
-            total.opportunities[j] += run.opportunities[j];
-            total.missed[j] += run.missed[j];
+            missed.opportunities[j] += run.opportunities[j];
+            missed.missed[j] += run.missed[j];
         }
     }
-    total
+    late.late_s.sort_by(f64::total_cmp);
+    late.on_time_median_s = median_abs(&on_time);
+    (late, missed)
 }
 
 /// Counts the missed movements of one run from its [`motor_lags`] (`real`) and its replay's
