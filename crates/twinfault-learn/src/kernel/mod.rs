@@ -282,36 +282,35 @@ impl<T: Real> CellWeights<T> {
         }
     }
 
+    /// One group of `K` steps. Each block of `BLOCK` gates is formed in two passes of two SIMD
+    /// vectors: `K = 4` steps of two vectors are 8 accumulators, which with the two weight
+    /// vectors and the broadcast input fit AVX2's 16 registers (four vectors per step spilled
+    /// half of the accumulators to the stack at every row). Each weight vector is still loaded
+    /// once per group, and each lane's sum is formed in the same order as before.
     #[inline(always)]
     fn preactivations_group<const K: usize>(&self, acts: &[&[T]], outs: &mut [&mut [T]]) {
         let b = T::BLOCK;
         let w = b / 4;
         let rows = 1 + self.hidden + self.d_in;
         let acts: [&[T]; K] = std::array::from_fn(|o| &acts[o][..rows - 1]);
-        let quarter = |s: &[T]| {
-            [
-                T::load(s),
-                T::load(&s[w..]),
-                T::load(&s[2 * w..]),
-                T::load(&s[3 * w..]),
-            ]
-        };
+        let half = |s: &[T], at: usize| [T::load(&s[at..]), T::load(&s[at + w..])];
         for (bi, block) in self.blocked.chunks_exact(rows * b).enumerate() {
             let (bias, weights) = block.split_at(b);
-            let mut acc = [quarter(bias); K];
-            for (r, row) in weights.chunks_exact(b).enumerate() {
-                let wv = quarter(row);
-                for (acc, a) in acc.iter_mut().zip(&acts) {
-                    let x = a[r].splat();
-                    for (s, &wq) in acc.iter_mut().zip(&wv) {
-                        *s = *s + x * wq;
+            for at in [0, 2 * w] {
+                let mut acc = [half(bias, at); K];
+                for (row, a) in weights.chunks_exact(b).zip(0..) {
+                    let wv = half(row, at);
+                    for (acc, act) in acc.iter_mut().zip(&acts) {
+                        let x = act[a].splat();
+                        for (s, &wq) in acc.iter_mut().zip(&wv) {
+                            *s = *s + x * wq;
+                        }
                     }
                 }
-            }
-            for (z, acc) in outs.iter_mut().zip(&acc) {
-                let zb = &mut z[bi * b..(bi + 1) * b];
-                for (q, &v) in acc.iter().enumerate() {
-                    T::store(v, &mut zb[q * w..]);
+                for (z, acc) in outs.iter_mut().zip(&acc) {
+                    let zb = &mut z[bi * b + at..];
+                    T::store(acc[0], zb);
+                    T::store(acc[1], &mut zb[w..]);
                 }
             }
         }
@@ -319,7 +318,7 @@ impl<T: Real> CellWeights<T> {
 }
 
 /// Steps whose pre-activations [`CellWeights::preactivations_batch`] forms per pass over the
-/// weights: four steps of four vectors each are 16 accumulator registers.
+/// weights (in two passes of two vectors per step and block, 8 accumulator registers).
 pub(crate) const BATCH: usize = 4;
 
 /// Per-layer intermediate values kept for the Jacobian.
