@@ -1,6 +1,6 @@
 //! Filter-side cost of one surrogate step at hidden size 64 (the ArmPi: 7 states, 4 commands):
 //! plain-Rust step + exact Jacobian in f32 and f64, the FD Jacobian, and burn's own batch-1
-//! single step measured in the same run, and four steps (a bank's observers at one time step)
+//! single step measured in the same run, and four and five steps (a bank's observers at one time step)
 //! one by one against one batched call. Ends with the ratio burn / plain.
 //!
 //! `cargo bench -p twinfault-learn --bench step`
@@ -50,45 +50,51 @@ fn bench_step<T: Real>(c: &mut Criterion, s: &Surrogate) {
             })
         });
     }
-    // A bank's observers at one time step: four steps + Jacobians one by one, then batched.
-    let mut mems = vec![step.initial_memory(); 4];
-    let mut outs = vec![(vec![0.0; n], vec![0.0; n * n]); 4];
-    c.bench_function(
-        &format!("4 x step+jacobian one by one {precision} h64"),
-        |b| {
-            b.iter(|| {
-                for (mem, (next, dx)) in mems.iter_mut().zip(&mut outs) {
-                    step.step_into(
-                        mem,
-                        &mut scratch,
-                        black_box(&x),
-                        black_box(&u),
-                        next,
-                        Some(dx),
-                        None,
-                    );
-                }
-            })
-        },
-    );
-    let mut batch = step.batch_scratch();
-    c.bench_function(&format!("4 x step+jacobian batched {precision} h64"), |b| {
-        b.iter(|| {
-            let mut requests: Vec<StepRequest<'_>> = mems
-                .iter_mut()
-                .zip(&mut outs)
-                .map(|(memory, (next, dx))| StepRequest {
-                    memory,
-                    x: black_box(&x),
-                    u: black_box(&u),
-                    x_next: next,
-                    dx: Some(dx),
-                    du: None,
+    // A bank's observers at one time step (four; five, the augmented bank's): steps +
+    // Jacobians one by one, then batched.
+    for observers in [4, 5] {
+        let mut mems = vec![step.initial_memory(); observers];
+        let mut outs = vec![(vec![0.0; n], vec![0.0; n * n]); observers];
+        c.bench_function(
+            &format!("{observers} x step+jacobian one by one {precision} h64"),
+            |b| {
+                b.iter(|| {
+                    for (mem, (next, dx)) in mems.iter_mut().zip(&mut outs) {
+                        step.step_into(
+                            mem,
+                            &mut scratch,
+                            black_box(&x),
+                            black_box(&u),
+                            next,
+                            Some(dx),
+                            None,
+                        );
+                    }
                 })
-                .collect();
-            step.step_batch(&mut requests, &mut batch);
-        })
-    });
+            },
+        );
+        let mut batch = step.batch_scratch();
+        c.bench_function(
+            &format!("{observers} x step+jacobian batched {precision} h64"),
+            |b| {
+                b.iter(|| {
+                    let mut requests: Vec<StepRequest<'_>> = mems
+                        .iter_mut()
+                        .zip(&mut outs)
+                        .map(|(memory, (next, dx))| StepRequest {
+                            memory,
+                            x: black_box(&x),
+                            u: black_box(&u),
+                            x_next: next,
+                            dx: Some(dx),
+                            du: None,
+                        })
+                        .collect();
+                    step.step_batch(&mut requests, &mut batch);
+                })
+            },
+        );
+    }
     let mem0 = step.initial_memory();
     c.bench_function(&format!("step+fd jacobian {precision} h64"), |b| {
         b.iter(|| {

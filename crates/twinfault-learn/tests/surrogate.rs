@@ -171,7 +171,8 @@ fn output_bits(v: &[StepOutputs]) -> Vec<u64> {
         .collect()
 }
 
-/// Batches of 1..=6 (a partial group of four, then a second group) of a `layers`-layer step in
+/// Batches of 1..=13 (one group of up to six steps, then two and three groups of unequal sizes,
+/// e.g. 7 = 4 + 3 and 13 = 5 + 4 + 4) of a `layers`-layer step in
 /// `T`; requests with and without Jacobians; memories diverging over the steps.
 fn check_batched_against_single<T: Real>(layers: usize) {
     let s = untrained(64, layers, 11);
@@ -180,7 +181,7 @@ fn check_batched_against_single<T: Real>(layers: usize) {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(21);
     let mut single = step.scratch();
     let mut batch = step.batch_scratch();
-    for size in 1..=6 {
+    for size in 1..=13 {
         let mut mem_a: Vec<_> = (0..size).map(|_| step.initial_memory()).collect();
         let mut mem_b = mem_a.clone();
         for _ in 0..4 {

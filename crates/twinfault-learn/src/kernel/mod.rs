@@ -268,24 +268,34 @@ impl<T: Real> CellWeights<T> {
     /// of step `o` (`H + d_in`), `outs[o]` receives its `z` (padded). At hidden size 64 the
     /// weights (77 KB in `f32`) do not fit the L1 cache and a single step waits for them to
     /// stream in; here every weight vector loaded serves up to [`BATCH`] steps, whose sums are
-    /// held in SIMD registers. Each lane's sum is formed exactly as in `preactivations` (bias,
-    /// then `+ a·w` row by row, unfused), so every `z` is bit-for-bit the same.
+    /// held in SIMD registers. The steps are split into groups of as equal size as can be (a
+    /// group of one is a chain of dependent additions, about half as fast per step). Each
+    /// lane's sum is formed exactly as in `preactivations` (bias, then `+ a·w` row by row,
+    /// unfused), so every `z` is bit-for-bit the same whatever the grouping.
     pub(crate) fn preactivations_batch(&self, acts: &[&[T]], outs: &mut [&mut [T]]) {
         assert_eq!(acts.len(), outs.len(), "one output per step");
-        for (a, z) in acts.chunks(BATCH).zip(outs.chunks_mut(BATCH)) {
-            match a.len() {
+        let (mut acts, mut outs) = (acts, outs);
+        let mut groups = acts.len().div_ceil(BATCH);
+        while groups > 0 {
+            let size = acts.len().div_ceil(groups);
+            let (a, rest) = acts.split_at(size);
+            let (z, rest_z) = std::mem::take(&mut outs).split_at_mut(size);
+            match size {
                 1 => self.preactivations_group::<1>(a, z),
                 2 => self.preactivations_group::<2>(a, z),
                 3 => self.preactivations_group::<3>(a, z),
-                _ => self.preactivations_group::<4>(a, z),
+                4 => self.preactivations_group::<4>(a, z),
+                5 => self.preactivations_group::<5>(a, z),
+                _ => self.preactivations_group::<6>(a, z),
             }
+            (acts, outs, groups) = (rest, rest_z, groups - 1);
         }
     }
 
     /// One group of `K` steps. Each block of `BLOCK` gates is formed in two passes of two SIMD
-    /// vectors: `K = 4` steps of two vectors are 8 accumulators, which with the two weight
-    /// vectors and the broadcast input fit AVX2's 16 registers (four vectors per step spilled
-    /// half of the accumulators to the stack at every row). Each weight vector is still loaded
+    /// vectors: up to `K = 6` steps of two vectors are 12 accumulators, which with the two
+    /// weight vectors and the broadcast input fit AVX2's 16 registers (four vectors per step
+    /// spilled half of the accumulators of four steps to the stack at every row). Each weight vector is still loaded
     /// once per group, and each lane's sum is formed in the same order as before.
     #[inline(always)]
     fn preactivations_group<const K: usize>(&self, acts: &[&[T]], outs: &mut [&mut [T]]) {
@@ -318,8 +328,8 @@ impl<T: Real> CellWeights<T> {
 }
 
 /// Steps whose pre-activations [`CellWeights::preactivations_batch`] forms per pass over the
-/// weights (in two passes of two vectors per step and block, 8 accumulator registers).
-pub(crate) const BATCH: usize = 4;
+/// weights (in two passes of two vectors per step and block: up to 12 accumulator registers).
+pub(crate) const BATCH: usize = 6;
 
 /// Per-layer intermediate values kept for the Jacobian.
 #[derive(Debug, Clone, Default)]

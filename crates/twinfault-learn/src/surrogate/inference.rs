@@ -332,7 +332,7 @@ impl<T: Real> SurrogateStep<T> {
 
     /// Several independent [`step_into`](Self::step_into) calls at once, e.g. the observers of
     /// a filter bank at one time step. A single step at hidden size 64 waits for its gate
-    /// weights to stream in from the L2 cache; here each weight vector loaded serves up to four
+    /// weights to stream in from the L2 cache; here each weight vector loaded serves up to six
     /// steps. Every request's results are bit-for-bit those of `step_into` on the same
     /// arguments.
     ///
