@@ -398,18 +398,23 @@ impl<T: Real> CellWeights<T> {
         let (dzf, rest) = rest.split_at(hs);
         let (dzg, dzo) = rest.split_at(hs);
         // In explicit SIMD vectors, then the remainder one unit at a time: the same expression
-        // per unit either way.
+        // per unit either way. The vectors come from exact chunks, so no load checks a bound.
         let w = T::BLOCK / 4;
         let body = hs - hs % w;
-        for k in (0..body).step_by(w) {
-            let ld = T::load;
-            let dc = ld(&coef.a_i[k..]) * ld(&dzi[k..])
-                + ld(&coef.a_f[k..]) * ld(&dzf[k..])
-                + ld(&coef.a_g[k..]) * ld(&dzg[k..]);
-            T::store(
-                ld(&coef.b_o[k..]) * ld(&dzo[k..]) + ld(&coef.b_c[k..]) * dc,
-                &mut dh[k..],
-            );
+        fn lanes<T>(v: &[T], body: usize, w: usize) -> std::slice::ChunksExact<'_, T> {
+            v[..body].chunks_exact(w)
+        }
+        let units = dh[..body]
+            .chunks_exact_mut(w)
+            .zip(lanes(&coef.a_i, body, w).zip(lanes(dzi, body, w)))
+            .zip(lanes(&coef.a_f, body, w).zip(lanes(dzf, body, w)))
+            .zip(lanes(&coef.a_g, body, w).zip(lanes(dzg, body, w)))
+            .zip(lanes(&coef.b_o, body, w).zip(lanes(dzo, body, w)))
+            .zip(lanes(&coef.b_c, body, w));
+        let ld = T::load;
+        for (((((dh, (ai, zi)), (af, zf)), (ag, zg)), (bo, zo)), bc) in units {
+            let dc = ld(ai) * ld(zi) + ld(af) * ld(zf) + ld(ag) * ld(zg);
+            T::store(ld(bo) * ld(zo) + ld(bc) * dc, dh);
         }
         for k in body..hs {
             let dc = coef.a_i[k] * dzi[k] + coef.a_f[k] * dzf[k] + coef.a_g[k] * dzg[k];
