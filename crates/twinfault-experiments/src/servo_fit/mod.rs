@@ -83,8 +83,8 @@ pub struct ServoFit {
     /// The same on the twin runs of [`ServoFit::twin_late_movements`].
     pub twin_missed_movements: MissedMovements,
     /// The same on those twin runs made without missed movements
-    /// (`twin.commands.missed_movement_probability` cleared; the configured runs when it is
-    /// empty): what the twin's late movements and logger alone count as missed.
+    /// (`twin.commands.missed_movement_probability` cleared; the configured runs when it has
+    /// no positive entry): what the twin's late movements and logger alone count as missed.
     pub baseline_missed_movements: MissedMovements,
     /// The fitted `twin.commands.missed_movement_probability`: per motor, the held-out runs'
     /// rate of missed movements beyond the baseline's ([`MissedMovements::excess_over`]).
@@ -283,13 +283,9 @@ pub fn fit_servo(
     let twin_runs: Vec<&Trajectory> = twin_runs.iter().collect();
     let (twin_late_movements, twin_missed_movements) =
         movement_timing(exp, &twin_runs, &rows[best]);
-    let baseline_missed_movements = if exp
-        .config
-        .twin
-        .commands
-        .missed_movement_probability
-        .is_empty()
-    {
+    // Without a positive entry the twin draws no miss: its runs are already the baseline.
+    let misses = &exp.config.twin.commands.missed_movement_probability;
+    let baseline_missed_movements = if misses.iter().all(|&p| p <= 0.0) {
         twin_missed_movements.clone()
     } else {
         let mut without = exp.config.twin.clone();

@@ -62,22 +62,14 @@ fn timed_movements(
     dt: f64,
 ) -> Vec<TimedMovement> {
     let steps = cmd.len() / n;
-    let at = |v: &[f64], k: usize, j: usize| v[k * n + j];
     movement_bounds(cmd, n, dt)
         .into_iter()
         .filter_map(|(start, end)| {
-            let change = |j: usize| at(cmd, end - 1, j) - at(cmd, start - 1, j);
+            let change = |j: usize| commanded_change(cmd, n, start, end, j).abs();
             let &motor = motors
                 .iter()
-                .max_by(|&&a, &&b| change(a).abs().total_cmp(&change(b).abs()))?;
-            let d = change(motor);
-            if d.abs().to_degrees() < TIMED_MOVE_DEG {
-                return None;
-            }
-            let from = at(pos, start - 1, motor);
-            let lag_s = (start..steps)
-                .find(|&k| (at(pos, k, motor) - from) * d.signum() >= UNDER_WAY_FRACTION * d.abs())
-                .map(|k| (k - start) as f64 * dt);
+                .max_by(|&&a, &&b| change(a).total_cmp(&change(b)))?;
+            let lag_s = lag_of(cmd, pos, n, dt, (start, end), steps, motor)?;
             Some(TimedMovement {
                 start,
                 motor,
@@ -85,6 +77,35 @@ fn timed_movements(
             })
         })
         .collect()
+}
+
+/// Motor `j`'s commanded change over the movement `start..end`.
+fn commanded_change(cmd: &[f64], n: usize, start: usize, end: usize, j: usize) -> f64 {
+    cmd[(end - 1) * n + j] - cmd[(start - 1) * n + j]
+}
+
+/// For motor `j` in the movement `start..end`: `None` when its commanded change is smaller than
+/// [`TIMED_MOVE_DEG`] (not timed), else the seconds until `pos` had covered
+/// [`UNDER_WAY_FRACTION`] of the change, searched up to step `until` (`Some(None)`: not by then).
+fn lag_of(
+    cmd: &[f64],
+    pos: &[f64],
+    n: usize,
+    dt: f64,
+    (start, end): (usize, usize),
+    until: usize,
+    j: usize,
+) -> Option<Option<f64>> {
+    let d = commanded_change(cmd, n, start, end, j);
+    if d.abs().to_degrees() < TIMED_MOVE_DEG {
+        return None;
+    }
+    let from = pos[(start - 1) * n + j];
+    Some(
+        (start..until)
+            .find(|&k| (pos[k * n + j] - from) * d.signum() >= UNDER_WAY_FRACTION * d.abs())
+            .map(|k| (k - start) as f64 * dt),
+    )
 }
 
 /// The movements of a run (`cmd` with `n` joints per step) as `(start, end)` steps: a movement
@@ -117,25 +138,12 @@ fn motor_lags(
     motors: &[usize],
     dt: f64,
 ) -> Vec<Vec<(usize, Option<f64>)>> {
-    let at = |v: &[f64], k: usize, j: usize| v[k * n + j];
     movement_bounds(cmd, n, dt)
         .into_iter()
-        .map(|(start, end)| {
+        .map(|bounds| {
             motors
                 .iter()
-                .filter_map(|&j| {
-                    let d = at(cmd, end - 1, j) - at(cmd, start - 1, j);
-                    if d.abs().to_degrees() < TIMED_MOVE_DEG {
-                        return None;
-                    }
-                    let from = at(pos, start - 1, j);
-                    let lag = (start..end)
-                        .find(|&k| {
-                            (at(pos, k, j) - from) * d.signum() >= UNDER_WAY_FRACTION * d.abs()
-                        })
-                        .map(|k| (k - start) as f64 * dt);
-                    Some((j, lag))
-                })
+                .filter_map(|&j| Some((j, lag_of(cmd, pos, n, dt, bounds, bounds.1, j)?)))
                 .collect()
         })
         .collect()
@@ -159,6 +167,24 @@ pub struct MissedMovements {
 }
 
 impl MissedMovements {
+    /// None counted yet, for `m` motors.
+    fn zeros(m: usize) -> Self {
+        Self {
+            opportunities: vec![0; m],
+            missed: vec![0; m],
+        }
+    }
+
+    /// Adds the counts of `other` (the same motors).
+    fn add(&mut self, other: &MissedMovements) {
+        for (a, b) in self.opportunities.iter_mut().zip(&other.opportunities) {
+            *a += b;
+        }
+        for (a, b) in self.missed.iter_mut().zip(&other.missed) {
+            *a += b;
+        }
+    }
+
     /// Per motor, missed movements per opportunity (0 without any).
     pub fn rates(&self) -> Vec<f64> {
         self.missed
@@ -220,10 +246,7 @@ pub(super) fn movement_timing(
         late_s: Vec::new(),
         on_time_median_s: f64::NAN,
     };
-    let mut missed = MissedMovements {
-        opportunities: vec![0; m],
-        missed: vec![0; m],
-    };
+    let mut missed = MissedMovements::zeros(m);
     let mut on_time = Vec::new();
     for (lags, run) in per_run {
         for (real, replayed) in lags {
@@ -235,10 +258,7 @@ pub(super) fn movement_timing(
                 Some(r) => on_time.push(r),
             }
         }
-        for j in 0..m {
-            missed.opportunities[j] += run.opportunities[j];
-            missed.missed[j] += run.missed[j];
-        }
+        missed.add(&run);
     }
     late.late_s.sort_by(f64::total_cmp);
     late.on_time_median_s = median_abs(&on_time);
@@ -252,10 +272,7 @@ fn count_missed(
     twin: &[Vec<(usize, Option<f64>)>],
     m: usize,
 ) -> MissedMovements {
-    let mut out = MissedMovements {
-        opportunities: vec![0; m],
-        missed: vec![0; m],
-    };
+    let mut out = MissedMovements::zeros(m);
     for (real, twin) in real.iter().zip(twin) {
         let on_time = |i: usize| match (real[i].1, twin[i].1) {
             (Some(r), Some(t)) => r - t <= LATE_AFTER_S,
