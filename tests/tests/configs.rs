@@ -280,6 +280,14 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &with("[bank]\noffset_gate_healthy_spread = true"),
             &["bank.offset_gate_healthy_spread", "offset_gate_clip > 0"],
         ),
+        // So does the part of a movement it reads.
+        (
+            &with("[bank.filter.augmented]\noffset_settle_steps = 30"),
+            &[
+                "bank.filter.augmented.offset_settle_steps",
+                "offset_gate_clip > 0",
+            ],
+        ),
         (
             &with(
                 "[bank.filter.augmented]\noffset_restart = \"movement\"\n\

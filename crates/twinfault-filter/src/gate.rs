@@ -117,6 +117,28 @@ pub fn movement_data(mean: f64, variance: f64, prior_variance: f64) -> Option<Mo
     })
 }
 
+/// The data's `N(θ̂, s²)` of the part of a movement after a point where the offset's posterior
+/// was `N(prior_mean, prior_variance)` (widened by the random walk since), when it ended at
+/// posterior `N(mean, variance)`: `1/s² = 1/P − 1/σ²`, `θ̂ = s² (μ/P − μ₀/σ²)`; `None` as for
+/// [`movement_data`].
+pub fn movement_data_since(
+    mean: f64,
+    variance: f64,
+    prior_mean: f64,
+    prior_variance: f64,
+) -> Option<MovementData> {
+    if !prior_mean.is_finite() {
+        return None;
+    }
+    let from_zero = movement_data(mean, variance, prior_variance)?;
+    let s2 = from_zero.variance;
+    let offset = s2 * (mean / variance - prior_mean / prior_variance);
+    offset.is_finite().then_some(MovementData {
+        offset,
+        variance: s2,
+    })
+}
+
 /// The unclipped log Bayes factor `t` of one movement (see [`OffsetGate`]) from its posterior;
 /// 0 when the data carried no information on the offset ([`movement_data`]).
 pub fn movement_log_bayes_factor(
@@ -271,6 +293,28 @@ mod tests {
         assert!(vague.abs() < 0.05, "{vague}");
         assert_eq!(movement_log_bayes_factor(0.0, PRIOR, PRIOR, FAULT), 0.0);
         assert_eq!(movement_log_bayes_factor(f64::NAN, 1e-4, PRIOR, FAULT), 0.0);
+    }
+
+    /// The data after a point where the posterior was `N(μ₀, σ²)`: Bayes' rule from that prior
+    /// and data `N(θ̂, s²)` to the end posterior, then `movement_data_since` back to the data;
+    /// from a zero mean it is `movement_data`.
+    #[test]
+    fn the_data_since_a_point_are_recovered_from_the_posteriors() {
+        for (mu0, var0, theta, s2) in [(0.08, 0.004, -0.05, 1e-4), (-0.2, 1e-3, 0.1, 4e-4)] {
+            let p = 1.0 / (1.0 / s2 + 1.0 / var0);
+            let mean = p * (theta / s2 + mu0 / var0);
+            let d = movement_data_since(mean, p, mu0, var0).unwrap();
+            assert!((d.offset - theta).abs() < 1e-12, "{d:?}");
+            assert!((d.variance / s2 - 1.0).abs() < 1e-9, "{d:?}");
+        }
+        let (m, p) = posterior(0.07, 1e-4);
+        let since = movement_data_since(m, p, 0.0, PRIOR).unwrap();
+        let from_zero = movement_data(m, p, PRIOR).unwrap();
+        assert!((since.offset - from_zero.offset).abs() < 1e-15);
+        assert_eq!(since.variance, from_zero.variance);
+        // Nothing learnt since, or a mean that is not a number: no data.
+        assert_eq!(movement_data_since(0.1, PRIOR, 0.1, PRIOR), None);
+        assert_eq!(movement_data_since(m, p, f64::NAN, PRIOR), None);
     }
 
     /// Against direct numerical integration where no tail is involved.

@@ -109,7 +109,8 @@ pub use detect::{Detection, DetectionConfig, DetectionStatistic, ResidualDetecto
 pub use ekf::{Covariance, Ekf, EkfConfig, EkfCore, NoiseMatrices, StepStats};
 pub use error::FilterError;
 pub use gate::{
-    MovementData, OffsetGate, fit_healthy_variance, movement_data, movement_log_bayes_factor,
+    MovementData, OffsetGate, fit_healthy_variance, movement_data, movement_data_since,
+    movement_log_bayes_factor,
 };
 pub use jacobian::{DifferenceScheme, JacobianConfig};
 pub use mmae::{MmaeConfig, ModeProbabilities};

@@ -7,8 +7,8 @@ mod common;
 use common::{ServoArm, randn, rng};
 use rand::RngExt;
 use twinfault_filter::{
-    AugmentedConfig, BankConfig, Covariance, DecisionRule, EkfConfig, JacobianConfig, Mode,
-    ObserverBank, OffsetGate, OffsetRestart, ScoreConfig, fit_healthy_variance,
+    AugmentedConfig, BankConfig, Covariance, DecisionRule, Diagnosis, EkfConfig, JacobianConfig,
+    Mode, ObserverBank, OffsetGate, OffsetRestart, ScoreConfig, fit_healthy_variance,
 };
 
 const STEPS: usize = 300;
@@ -109,6 +109,18 @@ fn simulate_scattered_movements(
     faulty: Option<usize>,
     scatter: f64,
 ) -> (Vec<f64>, Vec<[f64; 3]>, Vec<[f64; 2]>) {
+    simulate_servos(seed, faulty, scatter, 1.0)
+}
+
+/// As [`simulate_scattered_movements`], the servos `speed` times as fast as the observers'
+/// model has them (a slower servo lags further behind a ramp: a mismatch while the arm moves
+/// that is gone once it is at rest).
+fn simulate_servos(
+    seed: u64,
+    faulty: Option<usize>,
+    scatter: f64,
+    speed: f64,
+) -> (Vec<f64>, Vec<[f64; 3]>, Vec<[f64; 2]>) {
     let mut g = rng(1000 + seed);
     let arm = ServoArm::new(true);
     let mut q: [f64; 3] = std::array::from_fn(|_| g.random_range(-0.3..0.3));
@@ -134,7 +146,7 @@ fn simulate_scattered_movements(
             for j in 0..3 {
                 let fault = if faulty == Some(j) { offset } else { 0.0 };
                 let received = u[j] + fault + end_error[j];
-                q[j] += arm.a * (received - q[j]);
+                q[j] += arm.a * speed * (received - q[j]);
             }
             let p = arm.end_point(&q);
             zs.push([
@@ -240,51 +252,55 @@ fn the_movement_gate_keeps_a_scattering_healthy_servo_healthy() {
     for g in [None, Some(gate)] {
         let gated = g.is_some();
         let mut bank = ObserverBank::new(ServoArm::new(true), &config(g)).unwrap();
-        let (mut healthy, mut faulty) = (0, 0);
-        for seed in 0..10u64 {
-            for fault in [None, Some(0), Some(1), Some(2)] {
-                let (x0, u, z) = simulate_scattered_movements(seed, fault, 0.02);
-                let d = bank.diagnose(&x0, &u, &z).unwrap();
-                let expected = fault.map_or(Mode::Nominal, |input| Mode::OffsetAugmented { input });
-                let right = usize::from(d.predicted_mode() == Some(expected));
-                match fault {
-                    None => healthy += right,
-                    Some(_) => faulty += right,
+        let sim = |seed, fault| simulate_scattered_movements(seed, fault, 0.02);
+        counts.push(tally(&mut bank, sim, |fault, d| {
+            if gated {
+                assert_eq!(d.offset_evidence.len(), 4);
+                assert_eq!(d.offset_evidence[0], None);
+                for i in 1..4 {
+                    let e = d.offset_evidence[i].unwrap();
+                    assert_eq!(d.score[i].is_infinite(), e <= 0.0, "{e} {:?}", d.score);
                 }
-                if gated {
-                    assert_eq!(d.offset_evidence.len(), 4);
-                    assert_eq!(d.offset_evidence[0], None);
-                    for i in 1..4 {
-                        let e = d.offset_evidence[i].unwrap();
-                        assert_eq!(d.score[i].is_infinite(), e <= 0.0, "{e} {:?}", d.score);
-                    }
-                    if let Some(j) = fault {
-                        assert!(
-                            d.offset_evidence[j + 1].unwrap() > 0.0,
-                            "{:?}",
-                            d.offset_evidence
-                        );
-                    }
-                    let rescored = d.scores_with(&ScoreConfig::default()).unwrap();
-                    assert_eq!(rescored, d.score);
-                } else {
-                    assert!(d.offset_evidence.is_empty());
+                if let Some(j) = fault {
+                    assert!(
+                        d.offset_evidence[j + 1].unwrap() > 0.0,
+                        "{:?}",
+                        d.offset_evidence
+                    );
                 }
+                let rescored = d.scores_with(&ScoreConfig::default()).unwrap();
+                assert_eq!(rescored, d.score);
+            } else {
+                assert!(d.offset_evidence.is_empty());
             }
-        }
-        counts.push((healthy, faulty));
+        }));
     }
-    let [(plain_healthy, plain_faulty), (gated_healthy, gated_faulty)] = counts[..] else {
-        unreachable!()
-    };
-    assert!(
-        gated_healthy >= plain_healthy + 5,
-        "healthy of 10: gated {gated_healthy}, plain {plain_healthy}"
-    );
-    assert!(
-        gated_faulty >= 27 && gated_faulty + 1 >= plain_faulty,
-        "faulty of 30: gated {gated_faulty}, plain {plain_faulty}"
-    );
+    assert_gain("gated against plain", counts[1], counts[0], [0, 5, 27]);
+}
+
+/// Runs `bank` on 10 seeds of a healthy arm and of each joint faulty (`simulate(seed, fault)`),
+/// hands each diagnosis to `check`, and counts the runs named right: `(healthy of 10, faulty of
+/// 30)`.
+fn tally(
+    bank: &mut ObserverBank<ServoArm>,
+    simulate: impl Fn(u64, Option<usize>) -> (Vec<f64>, Vec<[f64; 3]>, Vec<[f64; 2]>),
+    mut check: impl FnMut(Option<usize>, &Diagnosis),
+) -> (usize, usize) {
+    let (mut healthy, mut faulty) = (0, 0);
+    for seed in 0..10u64 {
+        for fault in [None, Some(0), Some(1), Some(2)] {
+            let (x0, u, z) = simulate(seed, fault);
+            let d = bank.diagnose(&x0, &u, &z).unwrap();
+            let expected = fault.map_or(Mode::Nominal, |input| Mode::OffsetAugmented { input });
+            let right = usize::from(d.predicted_mode() == Some(expected));
+            match fault {
+                None => healthy += right,
+                Some(_) => faulty += right,
+            }
+            check(fault, &d);
+        }
+    }
+    (healthy, faulty)
 }
 
 /// The gate's healthy spread, fitted on other healthy runs (`fit_healthy_variance` on the
@@ -351,12 +367,73 @@ fn the_gates_healthy_spread_keeps_the_distal_joint_from_absorbing_end_errors() {
     }
     // Measured: healthy 10 of 10 (6 with the gate alone), faulty 30 of 30 (30).
     let ([healthy, faulty], [plain_healthy, plain_faulty]) = (counts, plain_counts);
+    assert_gain(
+        "with the spread against the gate alone",
+        (healthy, faulty),
+        (plain_healthy, plain_faulty),
+        [9, 3, 29],
+    );
+}
+
+/// Healthy and faulty runs named right, `(of 10, of 30)`, by a variant and by what it is
+/// compared with: the variant names at least `at_least[0]` healthy runs and `at_least[1]` more
+/// than the other, at least `at_least[2]` faulty runs and at most one fewer than the other.
+fn assert_gain(what: &str, new: (usize, usize), old: (usize, usize), at_least: [usize; 3]) {
+    let [healthy, gain, faulty] = at_least;
     assert!(
-        healthy >= 9 && healthy >= plain_healthy + 3,
-        "healthy of 10: with the spread {healthy}, gate alone {plain_healthy}"
+        new.0 >= healthy && new.0 >= old.0 + gain,
+        "healthy of 10, {what}: {} against {}",
+        new.0,
+        old.0
     );
     assert!(
-        faulty >= 29 && faulty + 1 >= plain_faulty,
-        "faulty of 30: with the spread {faulty}, gate alone {plain_faulty}"
+        new.1 >= faulty && new.1 + 1 >= old.1,
+        "faulty of 30, {what}: {} against {}",
+        new.1,
+        old.1
+    );
+}
+
+/// Servos 0.4 times as fast as the observers' model lag further behind every ramp, which the
+/// offset observers take for an offset; judged over the whole movement the gate lets them
+/// through and healthy runs are called faulty (measured: 2 of 10 healthy). Read from the step at
+/// which the command has rested 20 steps (`offset_settle_steps`), where the slow servo has
+/// caught up and the model is right again, the healthy runs stay healthy (10 of 10); the faulty
+/// runs, which the slower servo also makes harder to tell apart by their residuals, are named
+/// as often as before (18 of 30 either way).
+#[test]
+fn the_gate_reading_the_settled_movement_ignores_a_slower_servo_than_the_model() {
+    let config = |settle: usize| {
+        movement_bank(AugmentedConfig {
+            offset_restart: OffsetRestart::Movement,
+            offset_gate: Some(OffsetGate {
+                magnitude: [0.05, 0.2],
+                clip: 5.0,
+                healthy_variance: Vec::new(),
+            }),
+            offset_settle_steps: settle,
+            ..AugmentedConfig::default()
+        })
+    };
+    let mut counts = Vec::new();
+    for settle in [0, 20] {
+        let mut bank = ObserverBank::new(ServoArm::new(true), &config(settle)).unwrap();
+        let sim = |seed, fault| simulate_servos(seed, fault, 0.0, 0.4);
+        counts.push(tally(&mut bank, sim, |_, d| {
+            // Five movements, each coming to rest: read settled, every offset observer judged
+            // exactly those five (the first step, before the first ramp, never rests long
+            // enough).
+            if settle > 0 {
+                for moves in &d.offset_movements[1..] {
+                    assert_eq!(moves.len(), 5);
+                }
+            }
+        }));
+    }
+    assert_gain(
+        "settled against the whole movement",
+        counts[1],
+        counts[0],
+        [9, 5, 15],
     );
 }

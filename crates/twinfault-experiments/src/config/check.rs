@@ -290,6 +290,12 @@ impl ExperimentConfig {
                     .into(),
             ));
         }
+        if b.filter.augmented.offset_settle_steps > 0 && gate == 0.0 {
+            return Err(bad(
+                "bank.filter.augmented.offset_settle_steps",
+                "chooses what the movement gate reads: it needs bank.offset_gate_clip > 0".into(),
+            ));
+        }
         if b.offset_gate_healthy_spread && gate == 0.0 {
             return Err(bad(
                 "bank.offset_gate_healthy_spread",

@@ -167,6 +167,15 @@ pub struct AugmentedConfig {
     /// fault's offset scores `+inf` (see [`OffsetGate`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub offset_gate: Option<OffsetGate>,
+    /// What the gate reads of each movement (default: `0`, all of it): with `s > 0`, only the
+    /// data from the step at which the command has been at rest for `s` steps to the
+    /// movement's end — the offset's posterior at the end with its posterior at that step
+    /// (widened by the random walk) divided out — so that a steady-state error is judged where
+    /// it is steady, not through the ramp, whose timing the model reproduces less well than its
+    /// plateau. A movement that never comes to rest for `s` steps says nothing to the gate.
+    /// Without a gate it has no effect.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub offset_settle_steps: usize,
     /// Whether the plain [`Mode::Stuck`] observers estimate their held value as well (default:
     /// `false`): from its onset on such an observer carries `θ` as an extra state, started at
     /// the value it would hold (its [`HoldValue`] at the onset) with `initial_variance` and
@@ -193,6 +202,10 @@ pub enum OffsetRestart {
     Movement,
 }
 
+fn is_zero(v: &usize) -> bool {
+    *v == 0
+}
+
 impl OffsetRestart {
     fn is_never(&self) -> bool {
         *self == OffsetRestart::Never
@@ -208,6 +221,7 @@ impl Default for AugmentedConfig {
             offset_initial_variance: 1e-2,
             offset_restart: OffsetRestart::Never,
             offset_gate: None,
+            offset_settle_steps: 0,
             estimate_held_value: false,
         }
     }

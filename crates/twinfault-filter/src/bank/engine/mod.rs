@@ -47,6 +47,9 @@ pub(crate) struct Observer<Mem> {
     /// (the uninformative ones left out).
     segment_start: usize,
     movements: Vec<crate::MovementData>,
+    /// With [`offset_settle_steps`](crate::AugmentedConfig::offset_settle_steps): the offset's
+    /// posterior mean and variance where the current movement came to rest, and that step.
+    settled: Option<(f64, f64, usize)>,
 }
 
 impl<Mem: Clone> Observer<Mem> {
@@ -71,11 +74,23 @@ impl<Mem: Clone> Observer<Mem> {
         if end <= self.segment_start {
             return None;
         }
+        let (mean, variance) = (self.core.state()[n], self.core.covariance()[(n, n)]);
+        if augmented.offset_settle_steps > 0 {
+            let (settled_mean, settled_variance, at) = self.settled?;
+            let steps = end.checked_sub(at)? as f64;
+            let prior = settled_variance + steps * augmented.offset_random_walk_variance;
+            return crate::movement_data_since(mean, variance, settled_mean, prior);
+        }
         let steps = (end - self.segment_start) as f64;
         let prior =
             augmented.offset_initial_variance + steps * augmented.offset_random_walk_variance;
-        let (mean, variance) = (self.core.state()[n], self.core.covariance()[(n, n)]);
         crate::movement_data(mean, variance, prior)
+    }
+
+    /// Notes the offset's posterior (state `n`) as where the current movement came to rest, at
+    /// step `k` (before its update).
+    fn settle(&mut self, n: usize, k: usize) {
+        self.settled = Some((self.core.state()[n], self.core.covariance()[(n, n)], k));
     }
 
     /// Every movement's data up to step `end`: the closed ones and the open one.
@@ -104,6 +119,7 @@ impl<Mem: Clone> Observer<Mem> {
         self.profile.clear();
         self.segment_start = 0;
         self.movements.clear();
+        self.settled = None;
         self.trace_s = f64::NAN;
         self.onset = if matches!(self.mode, Mode::Stuck { .. }) {
             usize::MAX
@@ -138,6 +154,9 @@ pub(crate) struct Engine<M: DynamicsModel> {
     /// one (see [`OffsetRestart::Movement`](crate::OffsetRestart::Movement)).
     moving: bool,
     pub(super) movement_start: bool,
+    /// Steps since the command last changed (0 at a step whose command differs from the
+    /// previous one).
+    pub(super) rest_steps: usize,
     /// The steps where a movement started, in order (phase 1 records them).
     pub(super) movement_starts: Vec<usize>,
     /// The reported observers `obs[..visible]` (those of the configured modes); the rest are
@@ -279,6 +298,7 @@ impl<M: DynamicsModel> Engine<M> {
                 profile: Vec::new(),
                 segment_start: 0,
                 movements: Vec::new(),
+                settled: None,
             });
         }
         let detector = ResidualDetector::new(&raw.detection)?;
@@ -303,6 +323,7 @@ impl<M: DynamicsModel> Engine<M> {
             steps: 0,
             moving: false,
             movement_start: false,
+            rest_steps: 0,
             movement_starts: Vec::new(),
             slots: (0..all_modes.len()).map(|_| Slot::new(n, m)).collect(),
             visible: modes,
@@ -344,6 +365,7 @@ impl<M: DynamicsModel> Engine<M> {
         self.steps = 0;
         self.moving = false;
         self.movement_start = false;
+        self.rest_steps = 0;
         self.movement_starts.clear();
         self.trace_s_fed.clear();
         self.phase1 = Phase1::None;
@@ -395,6 +417,7 @@ impl<M: DynamicsModel> Engine<M> {
         let moving = u != u_prev;
         self.movement_start = moving && !self.moving;
         self.moving = moving;
+        self.rest_steps = if moving { 0 } else { self.rest_steps + 1 };
         if self.movement_start {
             self.movement_starts.push(k);
         }

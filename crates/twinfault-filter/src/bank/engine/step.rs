@@ -71,8 +71,14 @@ impl<M: DynamicsModel> Engine<M> {
                         o.close_movement(augmented, n, k);
                     }
                     o.segment_start = k;
+                    o.settled = None;
                     o.core
                         .restart_component(n, 0.0, augmented.offset_initial_variance);
+                } else if augmented.offset_settle_steps > 0
+                    && self.rest_steps == augmented.offset_settle_steps
+                {
+                    // Idempotent too: the state has not moved between the two calls.
+                    o.settle(self.x0.len(), k);
                 }
                 Adapter::Augmented {
                     input,
