@@ -280,6 +280,19 @@ fn malformed_configs_are_refused_with_the_key_named() {
             &with("[bank]\noffset_gate_healthy_spread = true"),
             &["bank.offset_gate_healthy_spread", "offset_gate_clip > 0"],
         ),
+        // The variant that reads the joints: a positive deviation, the estimated noise, no
+        // physics bank.
+        (
+            &with("[bank]\njoint_reading_noise_deg = -1.0"),
+            &["bank.joint_reading_noise_deg", "> 0"],
+        ),
+        (
+            &with("[bank]\njoint_reading_noise_deg = 0.5\n\n[physics_bank]\nenabled = true"),
+            &[
+                "bank.joint_reading_noise_deg",
+                "physics_bank.enabled = false",
+            ],
+        ),
         // So does the part of a movement it reads.
         (
             &with("[bank.filter.augmented]\noffset_settle_steps = 30"),

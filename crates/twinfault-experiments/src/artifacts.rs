@@ -40,6 +40,30 @@ pub struct BankModels {
     /// The selection criterion's clips tried per bank (nested cross-validation).
     #[serde(default)]
     pub margin_clips: Vec<ClipRow>,
+    /// Whether the surrogate banks measure the joint readings beside the end effector (the
+    /// variant of `bank.joint_reading_noise_deg`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub reads_joints: bool,
+}
+
+impl BankModels {
+    /// The surrogate banks' model from `step` and their input.
+    pub fn surrogate(
+        &self,
+        step: twinfault_learn::SurrogateStep<f32>,
+    ) -> (
+        crate::models::SurrogateModel,
+        crate::evaluate::SurrogateInput,
+    ) {
+        let input = crate::evaluate::SurrogateInput {
+            diagnosed: self.diagnosed,
+            joints: self.reads_joints,
+        };
+        (
+            crate::models::SurrogateModel::new(step).reading_joints(self.reads_joints),
+            input,
+        )
+    }
 }
 
 /// File name of [`BankModels`] in a models directory.

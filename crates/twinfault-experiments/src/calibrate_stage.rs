@@ -213,8 +213,10 @@ pub(crate) fn calibrate_all(
 ) -> Result<BankModels, ExperimentError> {
     let c = &exp.config;
     let m = exp.diagnosed();
-    let model = SurrogateModel::new(surrogate.to_step::<f32>());
-    let input = SurrogateInput { diagnosed: m };
+    let section = &c.bank;
+    let reads_joints = section.joint_reading_noise_deg.is_some();
+    let model = SurrogateModel::new(surrogate.to_step::<f32>()).reading_joints(reads_joints);
+    let input = SurrogateInput::of(section, m);
     let surrogate_q = one_step_error_variance(
         &model,
         &input,
@@ -226,7 +228,6 @@ pub(crate) fn calibrate_all(
         m,
         healthy,
     );
-    let section = &c.bank;
     let mut base = section.filter.clone();
     if let Some(gate) = offset_gate(section.offset_gate_clip, &c.twin.faults) {
         base.augmented.offset_gate = Some(gate);
@@ -234,7 +235,15 @@ pub(crate) fn calibrate_all(
     let mut q = surrogate_q.clone();
     if section.estimate_noise {
         let r = c.twin.noise.xyz_std.powi(2) + section.measurement_noise_floor.powi(2);
-        base.ekf.measurement_noise = twinfault_filter::Covariance::Isotropic(r * section.r_scale);
+        base.ekf.measurement_noise = match section.joint_reading_noise_deg {
+            None => twinfault_filter::Covariance::Isotropic(r * section.r_scale),
+            // The variant that reads the joints: their readings' own variance after x, y, z.
+            Some(sd) => twinfault_filter::Covariance::Diagonal(
+                std::iter::repeat_n(r * section.r_scale, 3)
+                    .chain(std::iter::repeat_n(sd.to_radians().powi(2), m))
+                    .collect(),
+            ),
+        };
         q.iter_mut().for_each(|v| *v *= section.q_scale);
     } else {
         q = process_variances(&base.ekf.process_noise, q.len());
@@ -535,6 +544,7 @@ pub(crate) fn calibrate_all(
         selection: tables.rows,
         detector_selection,
         margin_clips: tables.clips,
+        reads_joints,
     })
 }
 

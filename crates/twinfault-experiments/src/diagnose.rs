@@ -8,10 +8,7 @@ use twinfault_results::{ObserverTrace, csv_text};
 
 use crate::artifacts::{BANK_FILE, BankModels, SURROGATE_DIR};
 use crate::error::ExperimentError;
-use crate::evaluate::{
-    SurrogateInput, UNDECIDED, mode_label, numerical_flag, observer_trace, run_bank,
-};
-use crate::models::SurrogateModel;
+use crate::evaluate::{UNDECIDED, mode_label, numerical_flag, observer_trace, run_bank};
 
 /// One row of the diagnosis table.
 #[derive(Debug, Clone, PartialEq)]
@@ -125,15 +122,8 @@ pub fn diagnose_traced(
                 })
         })
         .collect::<Result<Vec<&Trajectory>, _>>()?;
-    let model = SurrogateModel::new(surrogate.to_step::<f32>());
-    let verdicts = run_bank(
-        &model,
-        &SurrogateInput { diagnosed: m },
-        config,
-        m,
-        &refs,
-        &|| {},
-    )?;
+    let (model, input) = bank.surrogate(surrogate.to_step::<f32>());
+    let verdicts = run_bank(&model, &input, config, m, &refs, &|| {})?;
     let name = |id: u8| {
         bank.labels
             .get(&id)
@@ -174,14 +164,7 @@ pub fn diagnose_traced(
         || "dataset".to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    let verdicts = run_bank(
-        &model,
-        &SurrogateInput { diagnosed: m },
-        &traced_cfg,
-        m,
-        &traced,
-        &|| {},
-    )?;
+    let verdicts = run_bank(&model, &input, &traced_cfg, m, &traced, &|| {})?;
     let traces = traced
         .iter()
         .zip(&verdicts)

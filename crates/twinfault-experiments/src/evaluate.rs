@@ -10,6 +10,7 @@ use twinfault_filter::{
 };
 
 use crate::error::ExperimentError;
+pub use crate::models::{BankInput, PhysicsInput, SurrogateInput};
 use crate::results::{DetectionTrace, MethodMetrics, NumericalFlags, ObserverTrace, Prediction};
 pub use twinfault_results::{OnlineStats, OnsetStats};
 
@@ -23,44 +24,6 @@ pub fn mode_label(mode: Mode, diagnosed: usize) -> u8 {
     }
 }
 
-/// What a bank needs from a trajectory: the initial state, and the inputs and measurements of
-/// the steps after it.
-pub trait BankInput {
-    /// The state at step 0.
-    fn initial_state(&self, tr: &Trajectory) -> Vec<f64>;
-}
-
-/// Initial state of the surrogate: the observed end-effector position and the commands as joint
-/// angles (the arm is at rest on its first command).
-#[derive(Debug, Clone, Copy)]
-pub struct SurrogateInput {
-    /// Diagnosed motors.
-    pub diagnosed: usize,
-}
-
-impl BankInput for SurrogateInput {
-    fn initial_state(&self, tr: &Trajectory) -> Vec<f64> {
-        let mut x = tr.xyz[0].to_vec();
-        x.extend_from_slice(&tr.cmd_at(0)[..self.diagnosed]);
-        x
-    }
-}
-
-/// Initial state of the physics twin: joints at rest on their first command.
-#[derive(Debug, Clone, Copy)]
-pub struct PhysicsInput {
-    /// Diagnosed motors.
-    pub diagnosed: usize,
-}
-
-impl BankInput for PhysicsInput {
-    fn initial_state(&self, tr: &Trajectory) -> Vec<f64> {
-        let mut x = tr.cmd_at(0)[..self.diagnosed].to_vec();
-        x.extend(std::iter::repeat_n(0.0, self.diagnosed));
-        x
-    }
-}
-
 /// A bank's verdict on one trajectory and the single-core time it took.
 #[derive(Debug, Clone)]
 pub struct BankVerdict {
@@ -70,14 +33,28 @@ pub struct BankVerdict {
     pub seconds: f64,
 }
 
-/// The bank's inputs (the diagnosed commands) and measurements (x, y, z) of steps `1..` of `tr`,
-/// the steps filtered after the state at step 0.
-fn samples(tr: &Trajectory, diagnosed: usize) -> (Vec<&[f64]>, Vec<&[f64]>) {
+/// The bank's inputs (the diagnosed commands) and measurements (x, y, z, then the first
+/// `joints` joint readings, written into `buf` when there are any) of steps `1..` of `tr`, the
+/// steps filtered after the state at step 0.
+fn samples<'a>(
+    tr: &'a Trajectory,
+    diagnosed: usize,
+    joints: usize,
+    buf: &'a mut Vec<f64>,
+) -> (Vec<&'a [f64]>, Vec<&'a [f64]>) {
     let u = (1..tr.steps())
         .map(|k| &tr.cmd_at(k)[..diagnosed])
         .collect();
-    let z = tr.xyz[1..].iter().map(|p| p.as_slice()).collect();
-    (u, z)
+    if joints == 0 {
+        return (u, tr.xyz[1..].iter().map(|p| p.as_slice()).collect());
+    }
+    buf.clear();
+    for k in 1..tr.steps() {
+        buf.extend_from_slice(&tr.xyz[k]);
+        buf.extend_from_slice(&tr.pos_at(k)[..joints]);
+    }
+    let buf: &'a Vec<f64> = buf;
+    (u, buf.chunks_exact(3 + joints).collect())
 }
 
 /// Runs `config`'s bank with `model` over `trajectories` on all cores (one bank per task).
@@ -222,7 +199,8 @@ where
                     .as_mut()
                     .map_err(|e| ExperimentError::from(e.clone()))?;
                 let x0 = input.initial_state(tr);
-                let (u, z) = samples(tr, diagnosed);
+                let mut buf = Vec::new();
+                let (u, z) = samples(tr, diagnosed, input.measured_joints(), &mut buf);
                 let start = Instant::now();
                 let out = diagnose(bank, tr, &x0, &u, &z)?;
                 let seconds = start.elapsed().as_secs_f64();
@@ -317,7 +295,8 @@ where
                     .as_mut()
                     .map_err(|e| ExperimentError::from(e.clone()))?;
                 let x0 = input.initial_state(tr);
-                let (u, z) = samples(tr, diagnosed);
+                let mut buf = Vec::new();
+                let (u, z) = samples(tr, diagnosed, input.measured_joints(), &mut buf);
                 Ok(bank.nominal_statistics(&x0, &u, &z)?)
             },
         )
@@ -485,7 +464,8 @@ where
                     .as_mut()
                     .map_err(|e| ExperimentError::from(e.clone()))?;
                 bank.start(&input.initial_state(tr))?;
-                let (u, z) = samples(tr, diagnosed);
+                let mut buf = Vec::new();
+                let (u, z) = samples(tr, diagnosed, input.measured_joints(), &mut buf);
                 for (u, z) in u.iter().zip(&z) {
                     bank.push(u, z)?;
                 }
@@ -668,4 +648,39 @@ pub fn observer_trace(
         predicted,
         rmse: d.rmse.clone(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three steps of two joints, the first one diagnosed.
+    fn trajectory() -> Trajectory {
+        Trajectory {
+            id: 0,
+            label: 0,
+            fault_motor: None,
+            fault_onset_s: None,
+            seed: 0,
+            n_joints: 2,
+            t: vec![0.0, 0.01, 0.02],
+            cmd: vec![1.0, 9.0, 2.0, 9.0, 3.0, 9.0],
+            pos: vec![0.5, 8.0, 1.5, 8.0, 2.5, 8.0],
+            xyz: vec![[0.0; 3], [1.0, 1.1, 1.2], [2.0, 2.1, 2.2]],
+        }
+    }
+
+    /// The steps after the first: the diagnosed commands, and the end effector followed by the
+    /// diagnosed joints' readings when the input measures them.
+    #[test]
+    fn the_samples_carry_the_joint_readings_after_the_end_effector() {
+        let tr = trajectory();
+        let mut buf = Vec::new();
+        let (u, z) = samples(&tr, 1, 0, &mut buf);
+        assert_eq!(u, [&[2.0][..], &[3.0][..]]);
+        assert_eq!(z, [&[1.0, 1.1, 1.2][..], &[2.0, 2.1, 2.2][..]]);
+        let (u, z) = samples(&tr, 1, 1, &mut buf);
+        assert_eq!(u.len(), 2);
+        assert_eq!(z, [&[1.0, 1.1, 1.2, 1.5][..], &[2.0, 2.1, 2.2, 2.5][..]]);
+    }
 }

@@ -112,7 +112,7 @@ pub(crate) fn evaluate_all(
     }
     sets.retain(|(name, _, _)| keep_set(name));
 
-    let surrogate = SurrogateModel::new(prepared.surrogate.to_step::<f32>());
+    let (surrogate, surrogate_input) = prepared.bank.surrogate(prepared.surrogate.to_step::<f32>());
     // The augmented bank's offset observers priced on the healthy twin calibration runs (a
     // bank without offset observers has no price and runs nothing here).
     let with_offsets = |aug: &&BankConfig| aug.modes.iter().any(|m| m.offset_input().is_some());
@@ -124,14 +124,7 @@ pub(crate) fn evaluate_all(
                 .map(|&i| &prepared.twin.trajectories[i])
                 .filter(|t| t.label == twinfault_data::Condition::Healthy.id(m))
                 .collect();
-            let verdicts = run_bank(
-                &surrogate,
-                &SurrogateInput { diagnosed: m },
-                aug,
-                m,
-                &healthy,
-                &|| {},
-            )?;
+            let verdicts = run_bank(&surrogate, &surrogate_input, aug, m, &healthy, &|| {})?;
             let prices = priced::prices_from(&verdicts);
             if let Some(prices) = &prices {
                 p.say(format!(
@@ -173,7 +166,7 @@ pub(crate) fn evaluate_all(
             let bar = p.bar(trajectories.len(), name);
             let verdicts = run_bank_with_onsets(
                 &surrogate,
-                &SurrogateInput { diagnosed: m },
+                &surrogate_input,
                 &cfg,
                 m,
                 trajectories,
@@ -205,7 +198,7 @@ pub(crate) fn evaluate_all(
             if !known && cfg.onset == twinfault_filter::OnsetSource::Detection {
                 let online = online_stats(
                     &surrogate,
-                    &SurrogateInput { diagnosed: m },
+                    &surrogate_input,
                     &cfg,
                     m,
                     c.twin.dt,
@@ -232,7 +225,9 @@ pub(crate) fn evaluate_all(
             let observers_here = name == method::MEKF_SURROGATE && set.starts_with("real");
             let detector_here = name == method::MEKF_SURROGATE_AUGMENTED;
             if (observers_here || detector_here) && !set.ends_with("_group") {
-                for (tr, v) in traced_verdicts(exp, trajectories, &cfg, &surrogate)? {
+                for (tr, v) in
+                    traced_verdicts(exp, trajectories, &cfg, &surrogate, &surrogate_input)?
+                {
                     if observers_here {
                         traces
                             .observers
@@ -568,6 +563,7 @@ fn traced_verdicts<'a>(
     trajectories: &[&'a Trajectory],
     cfg: &BankConfig,
     surrogate: &SurrogateModel,
+    surrogate_input: &SurrogateInput,
 ) -> Result<Vec<(&'a Trajectory, crate::evaluate::BankVerdict)>, ExperimentError> {
     let m = exp.diagnosed();
     let mut cfg = cfg.clone();
@@ -575,14 +571,7 @@ fn traced_verdicts<'a>(
     let mut out = Vec::new();
     for label in [0u8, 1u8] {
         if let Some(&tr) = trajectories.iter().find(|t| t.label == label) {
-            let v = run_bank(
-                surrogate,
-                &SurrogateInput { diagnosed: m },
-                &cfg,
-                m,
-                &[tr],
-                &|| {},
-            )?;
+            let v = run_bank(surrogate, surrogate_input, &cfg, m, &[tr], &|| {})?;
             out.extend(v.into_iter().map(|v| (tr, v)));
         }
     }

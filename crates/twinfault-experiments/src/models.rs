@@ -1,17 +1,22 @@
 //! The two state-transition models of the bank, behind the filter crate's [`DynamicsModel`]:
 //! the LSTM surrogate (plain-Rust step with exact Jacobians) and the rapier twin itself
-//! (finite-difference Jacobians by re-simulating from perturbed joint states).
+//! (finite-difference Jacobians by re-simulating from perturbed joint states); and what each
+//! reads of a trajectory ([`BankInput`]).
 
 use nalgebra::DMatrix;
+use twinfault_data::Trajectory;
 use twinfault_filter::{DynamicsModel, TransitionRequest};
 use twinfault_learn::{BatchScratch, LstmMemory, Real, StepRequest, StepScratch, SurrogateStep};
 use twinfault_robot::RobotModel;
 use twinfault_twin::{ArmSim, JointState, ServoMemory, SimParams, TwinConfig};
 
 /// The surrogate as a filter model. State `[x, y, z, q_1..q_M]` (m, rad), input the M diagnosed
-/// commands, measurement the end-effector position `[x, y, z]`.
+/// commands, measurement the end-effector position `[x, y, z]` (and, when
+/// [`reading_joints`](Self::reading_joints), the joint readings `q_1..q_M` after it).
 pub struct SurrogateModel<T: Real = f32> {
     step: SurrogateStep<T>,
+    /// Whether the measurement includes the joint readings.
+    joints: bool,
     scratch: StepScratch<T>,
     dx: Vec<f64>,
     du: Vec<f64>,
@@ -22,7 +27,7 @@ pub struct SurrogateModel<T: Real = f32> {
 
 impl<T: Real> Clone for SurrogateModel<T> {
     fn clone(&self) -> Self {
-        Self::new(self.step.clone())
+        Self::new(self.step.clone()).reading_joints(self.joints)
     }
 }
 
@@ -31,6 +36,7 @@ impl<T: Real> SurrogateModel<T> {
     pub fn new(step: SurrogateStep<T>) -> Self {
         let (n, m) = (step.state_dim(), step.input_dim());
         Self {
+            joints: false,
             scratch: step.scratch(),
             batch: step.batch_scratch(),
             step,
@@ -38,6 +44,13 @@ impl<T: Real> SurrogateModel<T> {
             du: vec![0.0; n * m],
             batch_jacobians: Vec::new(),
         }
+    }
+
+    /// The same model measuring the joint readings as well (`joints`), as the variant that
+    /// reads them does: the measurement is then the whole state.
+    pub fn reading_joints(mut self, joints: bool) -> Self {
+        self.joints = joints;
+        self
     }
 
     /// The wrapped step.
@@ -58,7 +71,11 @@ impl<T: Real> DynamicsModel for SurrogateModel<T> {
     }
 
     fn measurement_dim(&self) -> usize {
-        3
+        if self.joints {
+            self.step.state_dim()
+        } else {
+            3
+        }
     }
 
     fn initial_memory(&self) -> LstmMemory {
@@ -144,12 +161,12 @@ impl<T: Real> DynamicsModel for SurrogateModel<T> {
     }
 
     fn measure(&self, x: &[f64], z: &mut [f64]) {
-        z.copy_from_slice(&x[..3]);
+        z.copy_from_slice(&x[..z.len()]);
     }
 
     fn measure_jacobian(&self, _x: &[f64], h: &mut DMatrix<f64>) -> bool {
         h.fill(0.0);
-        for i in 0..3 {
+        for i in 0..h.nrows() {
             h[(i, i)] = 1.0;
         }
         true
@@ -293,5 +310,117 @@ impl DynamicsModel for PhysicsModel {
         q.splice(0..0, x[..self.m].iter().copied());
         let p = self.robot.end_effector(&q);
         z.copy_from_slice(&[p.x, p.y, p.z]);
+    }
+}
+
+/// What a bank needs from a trajectory: the initial state, and the inputs and measurements of
+/// the steps after it.
+pub trait BankInput {
+    /// The state at step 0.
+    fn initial_state(&self, tr: &Trajectory) -> Vec<f64>;
+    /// How many joint readings the measurement carries after the end-effector position
+    /// (default: none).
+    fn measured_joints(&self) -> usize {
+        0
+    }
+}
+
+/// Initial state of the surrogate: the observed end-effector position and the commands as joint
+/// angles (the arm is at rest on its first command).
+#[derive(Debug, Clone, Copy)]
+pub struct SurrogateInput {
+    /// Diagnosed motors.
+    pub diagnosed: usize,
+    /// Whether the measurement carries the diagnosed motors' joint readings too (the model
+    /// then [`reading_joints`](SurrogateModel::reading_joints)).
+    pub joints: bool,
+}
+
+impl SurrogateInput {
+    /// The input of `bank`'s surrogate banks for `diagnosed` motors.
+    pub fn of(bank: &crate::config::BankSection, diagnosed: usize) -> Self {
+        SurrogateInput {
+            diagnosed,
+            joints: bank.joint_reading_noise_deg.is_some(),
+        }
+    }
+}
+
+impl BankInput for SurrogateInput {
+    fn initial_state(&self, tr: &Trajectory) -> Vec<f64> {
+        let mut x = tr.xyz[0].to_vec();
+        x.extend_from_slice(&tr.cmd_at(0)[..self.diagnosed]);
+        x
+    }
+
+    fn measured_joints(&self) -> usize {
+        if self.joints { self.diagnosed } else { 0 }
+    }
+}
+
+/// Initial state of the physics twin: joints at rest on their first command.
+#[derive(Debug, Clone, Copy)]
+pub struct PhysicsInput {
+    /// Diagnosed motors.
+    pub diagnosed: usize,
+}
+
+impl BankInput for PhysicsInput {
+    fn initial_state(&self, tr: &Trajectory) -> Vec<f64> {
+        let mut x = tr.cmd_at(0)[..self.diagnosed].to_vec();
+        x.extend(std::iter::repeat_n(0.0, self.diagnosed));
+        x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use twinfault_learn::surrogate::data::{Moments, Normalization};
+    use twinfault_learn::{Surrogate, SurrogateConfig};
+
+    /// An untrained four-motor surrogate around unit statistics.
+    fn model() -> SurrogateModel {
+        let unit = |n: usize| Moments {
+            mean: vec![0.0; n],
+            sd: vec![1.0; n],
+        };
+        let norm = Normalization {
+            diagnosed: 4,
+            state: unit(7),
+            command: unit(4),
+            increment: unit(7),
+            tracking: unit(4),
+        };
+        let surrogate = Surrogate::untrained(norm, &SurrogateConfig::default()).unwrap();
+        SurrogateModel::new(surrogate.to_step::<f32>())
+    }
+
+    /// The paper's observation is the end effector; the variant that reads the joints measures
+    /// the whole state `[x, y, z, q_1..q_4]`, with an identity Jacobian, and keeps doing so when
+    /// cloned (each bank task clones the model).
+    #[test]
+    fn the_variant_reading_joints_measures_the_whole_state() {
+        let x = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7];
+        for (joints, p) in [(false, 3), (true, 7)] {
+            let m = model().reading_joints(joints).clone();
+            assert_eq!(m.measurement_dim(), p);
+            let mut z = vec![f64::NAN; p];
+            m.measure(&x, &mut z);
+            assert_eq!(z, x[..p]);
+            let mut h = DMatrix::from_element(p, 7, 9.0);
+            assert!(m.measure_jacobian(&x, &mut h));
+            assert_eq!(h, DMatrix::identity(p, 7));
+        }
+    }
+
+    /// The variant's input says how many joint readings follow the end effector.
+    #[test]
+    fn the_input_counts_the_joint_readings_it_measures() {
+        let mut bank = crate::config::BankSection::default();
+        assert_eq!(SurrogateInput::of(&bank, 4).measured_joints(), 0);
+        bank.joint_reading_noise_deg = Some(0.5);
+        assert_eq!(SurrogateInput::of(&bank, 4).measured_joints(), 4);
+        assert_eq!(PhysicsInput { diagnosed: 4 }.measured_joints(), 0);
     }
 }

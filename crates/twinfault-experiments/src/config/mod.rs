@@ -294,6 +294,14 @@ pub struct BankSection {
     /// end errors, its own joint's and what the other joints' do to the end effector, are not
     /// taken for a fault. Needs `offset_gate_clip > 0` (default: `false`).
     pub offset_gate_healthy_spread: bool,
+    /// The variant that reads the joint positions too (issue 16 allows it as its own method,
+    /// never in place of the paper's observation): the surrogate banks measure the diagnosed
+    /// motors' joint readings beside the end-effector position, each with this standard
+    /// deviation (degrees) in `R` (default: none, the end-effector position only, as the
+    /// paper). Needs `estimate_noise` and no physics bank. The observers' residual norm (their
+    /// score) then sums metres and radians.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub joint_reading_noise_deg: Option<f64>,
     /// Jacobians of the physics-twin bank: forward differences with a relative step of 1e-3,
     /// since rapier computes in `f32` (default: `{ relative_step = 1e-3 }`).
     pub physics_jacobian: twinfault_filter::JacobianConfig,
@@ -329,6 +337,7 @@ impl Default for BankSection {
             known_onset_s: 0.5,
             offset_gate_clip: 0.0,
             offset_gate_healthy_spread: false,
+            joint_reading_noise_deg: None,
             physics_jacobian: twinfault_filter::JacobianConfig {
                 relative_step: Some(1e-3),
                 ..twinfault_filter::JacobianConfig::default()

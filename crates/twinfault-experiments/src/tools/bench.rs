@@ -11,8 +11,8 @@ use twinfault_filter::{DynamicsModel, Mode, ModelProfile, ProfiledModel};
 use crate::artifacts::{BANK_FILE, BankModels, SURROGATE_DIR};
 use crate::config::{Experiment, ExperimentConfig};
 use crate::error::ExperimentError;
-use crate::evaluate::{BankInput, PhysicsInput, SurrogateInput, run_bank};
-use crate::models::{PhysicsModel, SurrogateModel};
+use crate::evaluate::{BankInput, PhysicsInput, run_bank};
+use crate::models::PhysicsModel;
 
 /// `bench-twin` before it runs: the experiment whose dataset is timed; prints what is about to
 /// be generated.
@@ -183,7 +183,7 @@ pub fn bench_bank(opts: &BankBenchOptions) -> Result<BankBench, ExperimentError>
         chosen: &chosen,
         diagnosed: m,
     };
-    let model = SurrogateModel::new(surrogate.to_step::<f32>());
+    let (model, input) = bank.surrogate(surrogate.to_step::<f32>());
     let cfg = &bank.standard;
     let onset_observers = cfg.onset.uses_onset_observers().then(|| {
         cfg.modes
@@ -193,7 +193,7 @@ pub fn bench_bank(opts: &BankBenchOptions) -> Result<BankBench, ExperimentError>
     });
     let surrogate = BankTiming {
         onset_observers,
-        ..timer.time(model, &SurrogateInput { diagnosed: m }, cfg)?
+        ..timer.time(model, &input, cfg)?
     };
     let physics = match &bank.physics {
         Some(cfg) => {
