@@ -170,22 +170,29 @@ fn noise_sweep_table_matches_its_run() {
 #[test]
 fn nine_class_table_matches_its_runs() {
     let readme = read(&repo().join("README.md"));
-    let m = metrics("nine_class");
+    let (m, joints) = (metrics("nine_class"), metrics("nine_class_joints"));
     let pooled_path = repo().join("results/nine_class_crossfit/pooled.json");
     let pooled: Value = serde_json::from_str(&read(&pooled_path)).expect("pooled.json");
     let rows = table(&readme, "| method (nine classes)");
+    // The last row is the variant that reads the joints, from its own run.
     let keys = [
-        ("paper's bank", "mekf_surrogate"),
-        ("augmented bank +", "mekf_surrogate_augmented"),
+        ("paper's bank", "mekf_surrogate", &m),
+        ("augmented bank +", "mekf_surrogate_augmented", &m),
         (
             "augmented bank, offsets priced",
             "mekf_surrogate_augmented_priced",
+            &m,
         ),
-        ("LSTM classifier", "lstm_classifier"),
+        ("LSTM classifier", "lstm_classifier", &m),
+        (
+            "augmented bank reading the joints",
+            "mekf_surrogate_augmented",
+            &joints,
+        ),
     ];
     assert_eq!(rows.len(), keys.len(), "one row per method");
     let real = "real_2024_10_03";
-    for (row, (label, key)) in rows.iter().zip(keys) {
+    for (row, (label, key, m)) in rows.iter().zip(keys) {
         assert!(
             row[0].starts_with(label),
             "row {:?} is not {label:?}",
@@ -195,7 +202,7 @@ fn nine_class_table_matches_its_runs() {
             |m: &Value, set: &str| method(m, set, key)["correct"].as_u64().expect("correct");
         assert_eq!(
             count(&row[1]),
-            (correct(&m, real), total(&m, real, key)),
+            (correct(m, real), total(m, real, key)),
             "README nine_class {key}, twin-only: {:?}",
             row[1]
         );
@@ -210,7 +217,7 @@ fn nine_class_table_matches_its_runs() {
         }
         assert_eq!(
             count(&row[3]),
-            (correct(&m, "twin_test"), total(&m, "twin_test", key)),
+            (correct(m, "twin_test"), total(m, "twin_test", key)),
             "README nine_class {key}, twin test: {:?}",
             row[3]
         );
