@@ -171,28 +171,36 @@ fn noise_sweep_table_matches_its_run() {
 fn nine_class_table_matches_its_runs() {
     let readme = read(&repo().join("README.md"));
     let (m, joints) = (metrics("nine_class"), metrics("nine_class_joints"));
-    let pooled_path = repo().join("results/nine_class_crossfit/pooled.json");
-    let pooled: Value = serde_json::from_str(&read(&pooled_path)).expect("pooled.json");
+    let pooled_of = |name: &str| -> Value {
+        let path = repo().join("results").join(name).join("pooled.json");
+        serde_json::from_str(&read(&path)).expect("pooled.json")
+    };
+    let (pooled, pooled_joints) = (
+        pooled_of("nine_class_crossfit"),
+        pooled_of("nine_class_joints_crossfit"),
+    );
     let rows = table(&readme, "| method (nine classes)");
-    // The last row is the variant that reads the joints, from its own run.
+    // The last row is the variant that reads the joints, from its own runs.
     let keys = [
-        ("paper's bank", "mekf_surrogate", &m),
-        ("augmented bank +", "mekf_surrogate_augmented", &m),
+        ("paper's bank", "mekf_surrogate", &m, &pooled),
+        ("augmented bank +", "mekf_surrogate_augmented", &m, &pooled),
         (
             "augmented bank, offsets priced",
             "mekf_surrogate_augmented_priced",
             &m,
+            &pooled,
         ),
-        ("LSTM classifier", "lstm_classifier", &m),
+        ("LSTM classifier", "lstm_classifier", &m, &pooled),
         (
             "augmented bank reading the joints",
             "mekf_surrogate_augmented",
             &joints,
+            &pooled_joints,
         ),
     ];
     assert_eq!(rows.len(), keys.len(), "one row per method");
     let real = "real_2024_10_03";
-    for (row, (label, key, m)) in rows.iter().zip(keys) {
+    for (row, (label, key, m, pooled)) in rows.iter().zip(keys) {
         assert!(
             row[0].starts_with(label),
             "row {:?} is not {label:?}",
