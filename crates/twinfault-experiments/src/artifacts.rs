@@ -57,7 +57,6 @@ impl BankModels {
     ) {
         let input = crate::evaluate::SurrogateInput {
             diagnosed: self.diagnosed,
-            joints: self.reads_joints,
         };
         (
             crate::models::SurrogateModel::new(step).reading_joints(self.reads_joints),

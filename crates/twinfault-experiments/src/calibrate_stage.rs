@@ -216,7 +216,7 @@ pub(crate) fn calibrate_all(
     let section = &c.bank;
     let reads_joints = section.joint_reading_noise_deg.is_some();
     let model = SurrogateModel::new(surrogate.to_step::<f32>()).reading_joints(reads_joints);
-    let input = SurrogateInput::of(section, m);
+    let input = SurrogateInput { diagnosed: m };
     let surrogate_q = one_step_error_variance(
         &model,
         &input,

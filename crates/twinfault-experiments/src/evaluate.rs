@@ -10,6 +10,7 @@ use twinfault_filter::{
 };
 
 use crate::error::ExperimentError;
+use crate::models::measured_joints;
 pub use crate::models::{BankInput, PhysicsInput, SurrogateInput};
 use crate::results::{DetectionTrace, MethodMetrics, NumericalFlags, ObserverTrace, Prediction};
 pub use twinfault_results::{OnlineStats, OnsetStats};
@@ -200,7 +201,7 @@ where
                     .map_err(|e| ExperimentError::from(e.clone()))?;
                 let x0 = input.initial_state(tr);
                 let mut buf = Vec::new();
-                let (u, z) = samples(tr, diagnosed, input.measured_joints(), &mut buf);
+                let (u, z) = samples(tr, diagnosed, measured_joints(model), &mut buf);
                 let start = Instant::now();
                 let out = diagnose(bank, tr, &x0, &u, &z)?;
                 let seconds = start.elapsed().as_secs_f64();
@@ -296,7 +297,7 @@ where
                     .map_err(|e| ExperimentError::from(e.clone()))?;
                 let x0 = input.initial_state(tr);
                 let mut buf = Vec::new();
-                let (u, z) = samples(tr, diagnosed, input.measured_joints(), &mut buf);
+                let (u, z) = samples(tr, diagnosed, measured_joints(model), &mut buf);
                 Ok(bank.nominal_statistics(&x0, &u, &z)?)
             },
         )
@@ -465,7 +466,7 @@ where
                     .map_err(|e| ExperimentError::from(e.clone()))?;
                 bank.start(&input.initial_state(tr))?;
                 let mut buf = Vec::new();
-                let (u, z) = samples(tr, diagnosed, input.measured_joints(), &mut buf);
+                let (u, z) = samples(tr, diagnosed, measured_joints(model), &mut buf);
                 for (u, z) in u.iter().zip(&z) {
                     bank.push(u, z)?;
                 }

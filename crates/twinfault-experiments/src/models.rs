@@ -313,16 +313,18 @@ impl DynamicsModel for PhysicsModel {
     }
 }
 
+/// How many joint readings a model's measurement carries after x, y, z: the surrogate
+/// [`reading_joints`](SurrogateModel::reading_joints) measures its whole state
+/// `[x, y, z, q_1..q_M]`, every other model the end effector alone.
+pub(crate) fn measured_joints<M: DynamicsModel>(model: &M) -> usize {
+    model.measurement_dim().saturating_sub(3)
+}
+
 /// What a bank needs from a trajectory: the initial state, and the inputs and measurements of
 /// the steps after it.
 pub trait BankInput {
     /// The state at step 0.
     fn initial_state(&self, tr: &Trajectory) -> Vec<f64>;
-    /// How many joint readings the measurement carries after the end-effector position
-    /// (default: none).
-    fn measured_joints(&self) -> usize {
-        0
-    }
 }
 
 /// Initial state of the surrogate: the observed end-effector position and the commands as joint
@@ -331,19 +333,6 @@ pub trait BankInput {
 pub struct SurrogateInput {
     /// Diagnosed motors.
     pub diagnosed: usize,
-    /// Whether the measurement carries the diagnosed motors' joint readings too (the model
-    /// then [`reading_joints`](SurrogateModel::reading_joints)).
-    pub joints: bool,
-}
-
-impl SurrogateInput {
-    /// The input of `bank`'s surrogate banks for `diagnosed` motors.
-    pub fn of(bank: &crate::config::BankSection, diagnosed: usize) -> Self {
-        SurrogateInput {
-            diagnosed,
-            joints: bank.joint_reading_noise_deg.is_some(),
-        }
-    }
 }
 
 impl BankInput for SurrogateInput {
@@ -351,10 +340,6 @@ impl BankInput for SurrogateInput {
         let mut x = tr.xyz[0].to_vec();
         x.extend_from_slice(&tr.cmd_at(0)[..self.diagnosed]);
         x
-    }
-
-    fn measured_joints(&self) -> usize {
-        if self.joints { self.diagnosed } else { 0 }
     }
 }
 
@@ -411,16 +396,8 @@ mod tests {
             let mut h = DMatrix::from_element(p, 7, 9.0);
             assert!(m.measure_jacobian(&x, &mut h));
             assert_eq!(h, DMatrix::identity(p, 7));
+            // What the bank's samples read after x, y, z follows the measurement.
+            assert_eq!(measured_joints(&m), p - 3);
         }
-    }
-
-    /// The variant's input says how many joint readings follow the end effector.
-    #[test]
-    fn the_input_counts_the_joint_readings_it_measures() {
-        let mut bank = crate::config::BankSection::default();
-        assert_eq!(SurrogateInput::of(&bank, 4).measured_joints(), 0);
-        bank.joint_reading_noise_deg = Some(0.5);
-        assert_eq!(SurrogateInput::of(&bank, 4).measured_joints(), 4);
-        assert_eq!(PhysicsInput { diagnosed: 4 }.measured_joints(), 0);
     }
 }

@@ -291,17 +291,28 @@ impl ExperimentConfig {
             ));
         }
         if let Some(sd) = b.joint_reading_noise_deg {
-            let problem = if !(sd.is_finite() && sd > 0.0) {
-                Some(format!("{sd}: expected a standard deviation > 0 (degrees)"))
-            } else if !b.estimate_noise {
-                Some("the joints' R is built with the estimated noise: it needs bank.estimate_noise = true".into())
-            } else if self.physics_bank.enabled {
-                Some("the physics-twin bank measures the end effector only: it needs physics_bank.enabled = false".into())
-            } else {
-                None
-            };
-            if let Some(problem) = problem {
-                return Err(bad("bank.joint_reading_noise_deg", problem));
+            let field = "bank.joint_reading_noise_deg";
+            if !(sd.is_finite() && sd > 0.0) {
+                return Err(bad(
+                    field,
+                    format!("{sd}: expected a standard deviation > 0 (degrees)"),
+                ));
+            }
+            if !b.estimate_noise {
+                return Err(bad(
+                    field,
+                    "the joints' R is built with the estimated noise: it needs \
+                     bank.estimate_noise = true"
+                        .into(),
+                ));
+            }
+            if self.physics_bank.enabled {
+                return Err(bad(
+                    field,
+                    "the physics-twin bank measures the end effector only: it needs \
+                     physics_bank.enabled = false"
+                        .into(),
+                ));
             }
         }
         if b.filter.augmented.offset_settle_steps > 0 && gate == 0.0 {
